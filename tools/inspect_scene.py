@@ -1,0 +1,185 @@
+"""Inspect a task stage: what Newton will simulate, checks, a rendered view, a recorded rollout.
+
+    python tools/inspect_scene.py scenes/task.usda                 # readable summary
+    python tools/inspect_scene.py scenes/task.usda --json          # the same as JSON
+    python tools/inspect_scene.py scenes/task.usda --validate      # exit 1 with one line per problem
+    python tools/inspect_scene.py scenes/task.usda --render view.png
+    python tools/inspect_scene.py scenes/task.usda --record rollout.usda --steps 100
+    python tools/inspect_scene.py scenes/task.usda --object duck   # any catalogue name or mesh file
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from wgps.config import WorldConfig, load_config  # noqa: E402
+from wgps.errors import WgpsError, cli_main  # noqa: E402
+from wgps.scene import stage as scene_stage  # noqa: E402
+
+JOINT_TYPES = {0: "prismatic", 1: "revolute", 2: "ball", 3: "fixed", 4: "free", 5: "distance", 6: "d6", 7: "cable"}
+SHAPE_TYPES = {1: "plane", 2: "sphere", 3: "capsule", 4: "ellipsoid", 5: "cone", 6: "cylinder", 7: "box", 8: "mesh", 9: "convex_mesh"}
+
+
+def summarise(world) -> dict:
+    """The first world of ``world``'s model, as plain data."""
+    m = world.model
+    nb = m.body_count // world.num_worlds
+    nj = m.joint_count // world.num_worlds
+    ns = m.shape_count // world.num_worlds
+    labels = list(m.body_label)[:nb]
+    mass = m.body_mass.numpy()
+    jt = m.joint_type.numpy()
+    axes = m.joint_axis.numpy()
+    qd_start = m.joint_qd_start.numpy()
+    lower, upper = m.joint_limit_lower.numpy(), m.joint_limit_upper.numpy()
+    effort = m.joint_effort_limit.numpy()
+    arm = m.joint_armature.numpy()
+    joints = []
+    for j in range(nj):
+        dofs = list(range(qd_start[j], qd_start[j + 1]))
+        entry = {"name": m.joint_label[j].split("/")[-1], "type": JOINT_TYPES.get(int(jt[j]), str(jt[j]))}
+        if len(dofs) == 1:
+            d = dofs[0]
+            entry.update(
+                axis=np.round(axes[d], 4).tolist(),
+                limits=[round(float(lower[d]), 4), round(float(upper[d]), 4)],
+                effort=float(effort[d]),
+                armature=float(arm[d]),
+            )
+        joints.append(entry)
+    st = m.shape_type.numpy()
+    sb = m.shape_body.numpy()
+    scale = m.shape_scale.numpy()
+    mu = m.shape_material_mu.numpy()
+    flags = m.shape_flags.numpy()
+    shapes = []
+    for s in range(ns):
+        body = int(sb[s])
+        shapes.append(
+            {
+                "label": m.shape_label[s].split("/")[-1] if m.shape_label else str(s),
+                "type": SHAPE_TYPES.get(int(st[s]), str(st[s])),
+                "body": labels[body].split("/")[-1] if body >= 0 else "static",
+                "size": np.round(scale[s], 4).tolist(),
+                "mu": round(float(mu[s]), 3),
+                "collides": bool(flags[s] & 2),
+            }
+        )
+    task = world.task
+    cam = task.camera
+    return {
+        "stage": str(task.path),
+        "worlds": world.num_worlds,
+        "bodies": [{"name": labels[b].split("/")[-1], "mass_kg": round(float(mass[b]), 5)} for b in range(nb)],
+        "joints": joints,
+        "shapes": shapes,
+        "camera": {
+            "prim": cam.prim_path,
+            "position": np.round(cam.camera_to_world[:3, 3], 4).tolist(),
+            "forward": np.round(-cam.camera_to_world[:3, 2], 4).tolist(),
+            "vertical_fov_deg": round(math.degrees(cam.vertical_fov), 3),
+            "resolution": [cam.width, cam.height],
+        },
+        "table_top_z": round(task.table_top_z, 4),
+        "robot": {"urdf": task.robot_urdf, "base": np.round(task.robot_base[:3, 3], 4).tolist(), "initial_q": np.round(task.initial_q, 4).tolist()},
+        "object": {
+            "name": task.object_name,
+            "source": task.object_source,
+            "mass_kg": round(task.object_mass, 5),
+            "extents_m": np.round(task.object_mesh.extents, 4).tolist(),
+            "position": np.round(task.object_placement[:3, 3], 4).tolist(),
+        },
+        "grasp": {
+            "tool_position": np.round(world.grasps[0].tool_pose[:3, 3], 4).tolist(),
+            "closing_direction": np.round(world.grasps[0].tool_pose[:3, 1], 4).tolist(),
+            "width_m": round(world.grasps[0].width, 4),
+        },
+    }
+
+
+def print_summary(s: dict) -> None:
+    print(f"stage  {s['stage']}")
+    print(f"robot  {s['robot']['urdf']}  base {s['robot']['base']}")
+    print(f"       initial q {s['robot']['initial_q']}")
+    print(f"table  top at z = {s['table_top_z']} m")
+    o = s["object"]
+    print(f"object {o['name']} ({o['source']}): {o['mass_kg']} kg, extents {o['extents_m']} m at {o['position']}")
+    g = s["grasp"]
+    print(f"grasp  tool at {g['tool_position']}, closing along {g['closing_direction']}, width {g['width_m']} m")
+    c = s["camera"]
+    print(f"camera {c['prim']} at {c['position']} looking {c['forward']}, vfov {c['vertical_fov_deg']} deg, {c['resolution'][0]}x{c['resolution'][1]} px")
+    print("\nbodies")
+    for b in s["bodies"]:
+        print(f"  {b['name']:<28} {b['mass_kg']:>9.4f} kg")
+    print("\njoints")
+    for j in s["joints"]:
+        extra = ""
+        if "axis" in j:
+            extra = f" axis {j['axis']} limits {j['limits']} effort {j['effort']:g} armature {j['armature']:g}"
+        print(f"  {j['name']:<22} {j['type']:<10}{extra}")
+    print("\nshapes")
+    for sh in s["shapes"]:
+        coll = "collider" if sh["collides"] else "visual"
+        print(f"  {sh['type']:<11} on {sh['body']:<24} {coll:<8} size {sh['size']} mu {sh['mu']}")
+
+
+@cli_main
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("stage", help="task stage (.usda)")
+    parser.add_argument("--object", default="", help="substitute the target object (catalogue name or mesh file)")
+    parser.add_argument("--config", default=None, help="world config TOML (solver settings)")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    parser.add_argument("--validate", action="store_true", help="check the stage; exit 1 listing the problems")
+    parser.add_argument("--render", metavar="PNG", help="write the camera's view of the initial state")
+    parser.add_argument("--record", metavar="USDA", help="record a zero-torque rollout as animated USD")
+    parser.add_argument("--steps", type=int, default=100, help="control steps to record")
+    args = parser.parse_args(argv)
+
+    if args.validate:
+        path = Path(args.stage)
+        try:
+            stage = scene_stage._open_stage(path)
+        except WgpsError as exc:
+            print(f"invalid: {exc}")
+            return 1
+        problems = scene_stage.validate_stage(stage, path)
+        for p in problems:
+            print(f"invalid: {p}")
+        if not problems:
+            print(f"ok: {path}")
+        return 1 if problems else 0
+
+    overrides = [f"scene.stage={args.stage}"] + ([f"scene.object={args.object}"] if args.object else [])
+    cfg = load_config(WorldConfig, args.config, overrides)
+    from wgps.world import World
+
+    world = World(cfg, num_worlds=1)
+    summary = summarise(world)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print_summary(summary)
+    if args.render:
+        from PIL import Image
+
+        Image.fromarray(world.render()[0]).save(args.render)
+        print(f"wrote {args.render}", file=sys.stderr if args.json else sys.stdout)
+    if args.record:
+        from wgps.recording import record_rollout
+
+        record_rollout(world, args.record, np.zeros((args.steps, 1, 7)))
+        print(f"wrote {args.record} ({args.steps} steps)", file=sys.stderr if args.json else sys.stdout)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,293 @@
+"""Typed configuration: one dataclass per concern, loaded from TOML, overridable from the command line.
+
+A TOML file has one table per concern (``[scene]``, ``[sim]``, ``[gripper]``, ``[grasp]``,
+``[camera]``) plus top-level scalars (``seed``). On the command line, ``--sim.substeps 32``
+overrides one field. Unknown keys and wrongly typed values raise :class:`ConfigError` naming
+the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from wgps.errors import WgpsError
+
+#: Repository root (holds ``scenes/`` and ``configs/``).
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+
+
+class ConfigError(WgpsError):
+    """A configuration key or value is wrong."""
+
+
+@dataclass
+class SceneConfig:
+    """What is simulated: the USD stage and the target object."""
+
+    stage: str = "scenes/task.usda"
+    """USD stage of the task (table, camera, lights, robot reference, object placement)."""
+    object: str = ""
+    """Target object: a name in scenes/objects (cylinder, cube, sphere, duck, nut, mechanical_part) or a
+    mesh/USD file path (STL/OBJ/PLY/USD); empty keeps the stage's own object."""
+    object_scale: float = 1.0
+    """Uniform scale applied to a user-supplied mesh file (mesh units -> metres)."""
+    object_mass: float = 0.1
+    """Mass [kg] given to a user-supplied mesh file."""
+    conditions: list[list[float]] = field(default_factory=lambda: [[0.0, 0.0, 0.0]])
+    """Object placements (conditions) as [dx, dy, yaw]: offsets [m] from the stage's placement and yaw [rad]."""
+
+
+@dataclass
+class SimConfig:
+    """How Newton simulates the scene."""
+
+    device: str = "cpu"
+    """Warp device: "cpu", "cuda" or "cuda:N"."""
+    solver: str = "featherstone"
+    """Physics solver of the episode and the grasp ("featherstone"; differentiable)."""
+    control_hz: float = 40.0
+    """Control rate [Hz]: one torque command per control step."""
+    horizon: int = 100
+    """Episode length T [control steps]."""
+    substeps: int = 16
+    """Physics substeps per control step during the episode."""
+    grasp_substeps: int = 32
+    """Physics substeps per control step while closing, lifting and returning (contact-rich)."""
+    armature: float = 0.1
+    """Rotor inertia added to each arm joint [kg m^2] (stabilises Featherstone; Baxter's motors have it)."""
+    finger_armature: float = 0.05
+    """Added inertia of each finger joint [kg]."""
+    use_tile_gemm: bool = True
+    """Featherstone's tiled solve (~3x faster for many worlds)."""
+    contact_ke: float = 1.0e4
+    """Contact normal stiffness [N/m]."""
+    contact_kd: float = 1.0
+    """Contact normal damping [N s/m]."""
+    contact_kf: float = 30.0
+    """Contact tangential (viscous) friction coefficient [N s/m]; the lever on slip, see STACK_NOTES."""
+    contact_mu: float = 1.0
+    """Coulomb friction coefficient (caps the tangential force)."""
+    gravity_compensation: bool = True
+    """Add g(q) to the commanded torques, as Baxter's controller does; actions are torques on top of it."""
+
+
+@dataclass
+class GripperConfig:
+    """The parallel gripper's actuation."""
+
+    grip_force: float = 10.0
+    """Closing force of each finger [N]."""
+    finger_kp: float = 400.0
+    """Stiffness of the finger position hold while open [N/m]."""
+    finger_kd: float = 20.0
+    """Finger damping [N s/m] (limits closing speed to grip_force / finger_kd)."""
+
+
+@dataclass
+class GraspConfig:
+    """The grasp routine run after an episode, and its success check."""
+
+    close_steps: int = 16
+    """Control steps to close the fingers."""
+    return_steps: int = 60
+    """Control steps to bring the arm back to its initial configuration."""
+    hold_steps: int = 20
+    """Control steps held at the initial configuration before judging."""
+    arm_kp: float = 300.0
+    """Joint stiffness of the arm's position hold during the return [N m/rad]."""
+    arm_kd: float = 30.0
+    """Joint damping of the arm's position hold during the return [N m s/rad]."""
+    min_lift: float = 0.05
+    """Success: the object's lowest point must be this far above the table [m]."""
+    max_offset: float = 0.06
+    """Success: the object's centre must be within this distance of the grasp centre [m]."""
+
+
+@dataclass
+class CameraConfig:
+    """The fixed camera's image."""
+
+    width: int = 150
+    """Image width [px]."""
+    height: int = 150
+    """Image height [px]."""
+    shadows: bool = False
+    """Ray-traced shadows (about twice the render time)."""
+
+
+@dataclass
+class WorldConfig:
+    """Everything the simulated world needs."""
+
+    seed: int = 0
+    """Random seed of placements and noise."""
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    gripper: GripperConfig = field(default_factory=GripperConfig)
+    grasp: GraspConfig = field(default_factory=GraspConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+
+    def validate(self) -> WorldConfig:
+        s = self.sim
+        if s.solver != "featherstone":
+            raise ConfigError(f"sim.solver = {s.solver!r}: only 'featherstone' is supported")
+        for name in ("substeps", "grasp_substeps", "horizon"):
+            if getattr(s, name) < 1:
+                raise ConfigError(f"sim.{name} must be >= 1, got {getattr(s, name)}")
+        if s.control_hz <= 0:
+            raise ConfigError(f"sim.control_hz must be > 0, got {s.control_hz}")
+        if not s.device.startswith(("cpu", "cuda")):
+            raise ConfigError(f"sim.device = {s.device!r}: expected 'cpu', 'cuda' or 'cuda:N'")
+        for c in self.scene.conditions:
+            if len(c) != 3:
+                raise ConfigError(f"scene.conditions entries are [dx, dy, yaw], got {c}")
+        if self.scene.object_scale <= 0 or self.scene.object_mass <= 0:
+            raise ConfigError("scene.object_scale and scene.object_mass must be > 0")
+        if self.camera.width < 8 or self.camera.height < 8:
+            raise ConfigError("camera.width and camera.height must be >= 8")
+        return self
+
+
+# -- loading -----------------------------------------------------------------------------------
+
+T = typing.TypeVar("T")
+
+
+def _field_types(cls) -> dict[str, typing.Any]:
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+def _unknown(key: str, where: str, known: list[str]) -> ConfigError:
+    close = difflib.get_close_matches(key, known, n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else f" (known: {', '.join(known)})"
+    return ConfigError(f"unknown config key {where}{key!r}{hint}")
+
+
+def _coerce(value, typ, key: str):
+    origin = typing.get_origin(typ)
+    if typ is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0"):
+            return value.lower() in ("true", "1")
+    elif typ is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        if isinstance(value, str):
+            try:
+                return int(value)
+            except ValueError:
+                pass
+    elif typ is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        if isinstance(value, str):
+            try:
+                return float(value)
+            except ValueError:
+                pass
+    elif typ is str:
+        if isinstance(value, str):
+            return value
+    elif origin is list:
+        if isinstance(value, str):
+            try:
+                value = tomllib.loads(f"v = {value}")["v"]
+            except tomllib.TOMLDecodeError:
+                raise ConfigError(f"config key {key!r}: cannot parse {value!r} as a list") from None
+        if isinstance(value, list):
+            (inner,) = typing.get_args(typ)
+            return [_coerce(v, inner, key) for v in value]
+    raise ConfigError(f"config key {key!r} expects {getattr(typ, '__name__', typ)}, got {value!r}")
+
+
+def from_dict(cls: type[T], data: dict, where: str = "") -> T:
+    """Build dataclass ``cls`` from a nested dict, rejecting unknown keys and wrong types."""
+    types = _field_types(cls)
+    kwargs = {}
+    for key, value in data.items():
+        if key not in types:
+            raise _unknown(key, where, list(types))
+        typ = types[key]
+        if dataclasses.is_dataclass(typ):
+            if not isinstance(value, dict):
+                raise ConfigError(f"config key {where}{key!r} must be a table")
+            kwargs[key] = from_dict(typ, value, f"{where}{key}.")
+        else:
+            kwargs[key] = _coerce(value, typ, where + key)
+    return cls(**kwargs)
+
+
+def to_dict(cfg) -> dict:
+    """The config as plain nested dicts (for snapshots)."""
+    return dataclasses.asdict(cfg)
+
+
+def resolve_path(path: str | Path) -> Path:
+    """A path as given (absolute, or relative to the working directory), else relative to the project root."""
+    p = Path(path).expanduser()
+    if p.is_absolute() or p.exists():
+        return p
+    return PROJECT_ROOT / p
+
+
+def load_toml(path: str | Path) -> dict:
+    p = resolve_path(path)
+    if not p.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    try:
+        with open(p, "rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
+
+
+def apply_overrides(data: dict, overrides: list[str]) -> dict:
+    """Apply ``section.key=value`` (or ``section.key value`` pairs already joined) to a nested dict."""
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r} must look like section.key=value")
+        dotted, value = item.split("=", 1)
+        parts = dotted.lstrip("-").split(".")
+        node = data
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"override {dotted!r}: {part!r} is not a table")
+        node[parts[-1]] = value
+    return data
+
+
+def split_cli_overrides(argv: list[str]) -> tuple[list[str], list[str]]:
+    """Separate ``--section.key value`` / ``--section.key=value`` overrides from the other arguments."""
+    rest, overrides = [], []
+    i = 0
+    while i < len(argv):
+        arg = argv[i]
+        if arg.startswith("--") and "." in arg.split("=", 1)[0]:
+            if "=" in arg:
+                overrides.append(arg[2:])
+            elif i + 1 < len(argv):
+                overrides.append(f"{arg[2:]}={argv[i + 1]}")
+                i += 1
+            else:
+                raise ConfigError(f"override {arg} has no value")
+        else:
+            rest.append(arg)
+        i += 1
+    return rest, overrides
+
+
+def load_config(cls: type[T], path: str | Path | None = None, overrides: list[str] | None = None) -> T:
+    """Load ``cls`` from a TOML file (or defaults) with command-line overrides, validated."""
+    data = load_toml(path) if path else {}
+    data = apply_overrides(data, overrides or [])
+    cfg = from_dict(cls, data)
+    validate = getattr(cfg, "validate", None)
+    return validate() if validate else cfg

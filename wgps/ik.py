@@ -1,0 +1,65 @@
+"""Inverse kinematics of the arm for tool poses (Newton's batched Levenberg-Marquardt IK)."""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+import newton
+import newton.ik as ik
+from wgps.errors import WgpsError
+
+
+def solve_tool_ik(world, tool_poses: np.ndarray, q_init: np.ndarray | None = None, iterations: int = 60) -> np.ndarray:
+    """Arm configurations ``[N, 7]`` that put the tool frame at ``tool_poses: [N, 4, 4]``.
+
+    Runs on a robot-only copy of ``world``'s arm (no objects, no contacts), one IK problem per pose.
+    Raises :class:`WgpsError` if a pose stays more than 5 mm / 3 degrees off.
+    """
+    from wgps.world import _quat_from_matrix, _transform
+
+    n = len(tool_poses)
+    b = newton.ModelBuilder()
+    mount = world.task.robot_base @ world.robot.mount_in_base
+    b.add_urdf(world.robot.urdf_xml, xform=_transform(mount), floating=False, collapse_fixed_joints=True)
+    model = b.finalize(device=world.device)
+    names = [label.split("/")[-1] for label in b.body_label]
+    hand = names.index("right_wrist")
+    dof = model.joint_coord_count
+    q0 = np.zeros((n, dof), dtype=np.float32)
+    q0[:, :7] = world.initial_q if q_init is None else q_init
+    q0[:, 7:9] = world.gripper.stroke
+    hand_poses = tool_poses @ np.linalg.inv(world.tool_in_hand)
+    tool_offset = wp.vec3(*world.tool_in_hand[:3, 3].astype(np.float32))
+    positions = (tool_poses[:, :3, 3]).astype(np.float32)
+    rotations = np.stack([_quat_from_matrix(m[:3, :3]) for m in hand_poses]).astype(np.float32)
+    objectives = [
+        ik.IKObjectivePosition(link_index=hand, link_offset=tool_offset, target_positions=wp.array(positions, dtype=wp.vec3, device=world.device)),
+        ik.IKObjectiveRotation(
+            link_index=hand,
+            link_offset_rotation=wp.quat_identity(),
+            target_rotations=wp.array(rotations, dtype=wp.vec4, device=world.device),
+        ),
+        ik.IKObjectiveJointLimit(joint_limit_lower=model.joint_limit_lower, joint_limit_upper=model.joint_limit_upper, weight=10.0),
+    ]
+    q = wp.array(q0, dtype=float, device=world.device)
+    solver = ik.IKSolver(model=model, n_problems=n, objectives=objectives, lambda_initial=0.1, jacobian_mode=ik.IKJacobianType.ANALYTIC)
+    solver.step(q, q, iterations=iterations)
+    sol = q.numpy()
+
+    state = model.state()
+    for i in range(n):
+        model.joint_q.assign(sol[i])
+        newton.eval_fk(model, model.joint_q, model.joint_qd, state)
+        x = state.body_q.numpy()[hand].astype(np.float64)
+        m = np.eye(4)
+        from wgps.world import _matrix_from_quat
+
+        m[:3, :3] = _matrix_from_quat(x[3:])
+        m[:3, 3] = x[:3]
+        reached = m @ world.tool_in_hand
+        pos_err = np.linalg.norm(reached[:3, 3] - tool_poses[i][:3, 3])
+        cos = np.clip((np.trace(reached[:3, :3].T @ tool_poses[i][:3, :3]) - 1) / 2, -1, 1)
+        if pos_err > 0.005 or np.degrees(np.arccos(cos)) > 3.0:
+            raise WgpsError(f"grasping posture {i} is out of the arm's reach (IK error {pos_err * 1000:.1f} mm)")
+    return sol[:, :7].astype(np.float64)

@@ -1,0 +1,57 @@
+"""USD recordings of rollouts (open them in any USD viewer, e.g. usdview)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from wgps.errors import WgpsError
+
+
+class Recorder:
+    """Records one frame per control step of a :class:`~wgps.world.World` to an animated .usda.
+
+    Worlds are laid out side by side (``spacing`` [m]) so a batch can be watched at once.
+    """
+
+    def __init__(self, world, path: str | Path, max_frames: int = 10_000, spacing: float = 1.5, visible_worlds: int = 4):
+        from newton.viewer import ViewerUSD
+
+        path = Path(path)
+        if path.suffix not in (".usd", ".usda", ".usdc"):
+            raise WgpsError(f"recording path must end in .usd, .usda or .usdc: {path}")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self.viewer = ViewerUSD(str(path), fps=int(round(1.0 / world.dt)), up_axis="Z", num_frames=max_frames)
+        self.viewer.set_model(world.model)
+        if world.num_worlds > 1:
+            self.viewer.set_visible_worlds(list(range(min(visible_worlds, world.num_worlds))))
+            self.viewer.set_world_offsets((0.0, spacing, 0.0))
+        self.world = world
+        self.frames = 0
+
+    def frame(self) -> None:
+        self.viewer.begin_frame(self.frames * self.world.dt)
+        self.viewer.log_state(self.world.state_0)
+        self.viewer.end_frame()
+        self.frames += 1
+
+    def close(self) -> None:
+        self.viewer.close()
+
+
+def record_rollout(world, path: str | Path, torques: np.ndarray, grasp: bool = False):
+    """Run ``torques: [T, W, 7]`` from a reset (then the grasp routine if ``grasp``), recording every step."""
+    rec = Recorder(world, path)
+    world.recorder = rec
+    try:
+        world.reset()
+        rec.frame()
+        for u in torques:
+            world.step(u)
+        outcome = world.grasp() if grasp else None
+    finally:
+        world.recorder = None
+        rec.close()
+    return outcome

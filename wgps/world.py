@@ -1,0 +1,529 @@
+"""The batched Newton world: W copies of the task (robot, gripper, table, object) in one model.
+
+Every array crossing this module's boundary is numpy, world-major: ``[W, ...]``. A single world
+is the case W = 1. The state vector of world w is::
+
+    x[w] = [q (7) [rad], qdot (7) [rad/s], eef points - target points (9) [m], their velocities (9) [m/s]]
+
+The 3 end-effector points are fixed in the gripper frame: one on the approach axis behind the
+grasp centre, two across the fingers; the target points are the same 3 points at the grasping
+posture.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+import newton
+from wgps.config import WorldConfig
+from wgps.errors import SimulationError, WgpsError
+from wgps.grasp.planner import GraspPosture, plan_grasp
+from wgps.scene.robot import ARM_JOINTS, FINGER_JOINTS, HAND_BODY, GripperGeometry, build_right_arm_urdf, find_package_urdf
+from wgps.scene.stage import OBJECT_PRIM, TaskScene, load_task
+
+DQ = 7  # arm joints
+DX = 32  # state dimension
+N_POINTS = 3
+
+
+@wp.kernel
+def _actuate(
+    u: wp.array2d[float],
+    gravity_f: wp.array[float],
+    arm_dofs: wp.array2d[int],
+    effort: wp.array[float],
+    gravity_scale: float,
+    finger_dofs: wp.array2d[int],
+    finger_f: float,
+    joint_f: wp.array[float],
+):
+    w, j = wp.tid()
+    dof = arm_dofs[w, j]
+    tau = wp.clamp(u[w, j], -effort[j], effort[j])
+    joint_f[dof] = tau + gravity_scale * gravity_f[dof]
+    if j < 2:
+        joint_f[finger_dofs[w, j]] = finger_f
+
+
+@wp.kernel
+def _eef_state(
+    body_q: wp.array[wp.transform],
+    body_qd: wp.array[wp.spatial_vector],
+    body_com: wp.array[wp.vec3],
+    hand_body: wp.array[int],
+    points_local: wp.array[wp.vec3],
+    target_points: wp.array2d[wp.vec3],
+    out: wp.array2d[float],
+):
+    """out[w] = [p_k - target_k (3 x 3), dp_k/dt (3 x 3)] with p_k the gripper points in the world."""
+    w, k = wp.tid()
+    b = hand_body[w]
+    X = body_q[b]
+    p = wp.transform_point(X, points_local[k])
+    qd = body_qd[b]
+    r = p - wp.transform_point(X, body_com[b])
+    v = wp.spatial_top(qd) + wp.cross(wp.spatial_bottom(qd), r)
+    e = p - target_points[w, k]
+    for i in range(3):
+        out[w, 3 * k + i] = e[i]
+        out[w, 9 + 3 * k + i] = v[i]
+
+
+@dataclass
+class GraspOutcome:
+    """Result of the grasp routine, per world."""
+
+    success: np.ndarray
+    """[W] bool: the object is held between the fingers, clear of the table, at the initial configuration."""
+    lift: np.ndarray
+    """[W] height of the object's lowest point above the table at the end [m]."""
+    offset: np.ndarray
+    """[W] distance from the object's centre to the grasp centre at the end [m]."""
+    slip: np.ndarray
+    """[W] displacement of the object in the gripper frame from closed to the end [m]."""
+
+
+def _quat_from_matrix(m: np.ndarray) -> np.ndarray:
+    """Rotation matrix [3, 3] -> quaternion (x, y, z, w)."""
+    tr = np.trace(m)
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    q = np.asarray(q)
+    return q / np.linalg.norm(q)
+
+
+def _matrix_from_quat(q: np.ndarray) -> np.ndarray:
+    x, y, z, w = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _transform(m: np.ndarray) -> wp.transform:
+    return wp.transform(wp.vec3(*m[:3, 3]), wp.quat(*_quat_from_matrix(m[:3, :3])))
+
+
+class World:
+    """W worlds of the grasping task, stepped together in one Newton model.
+
+    Args:
+        cfg: the world configuration.
+        num_worlds: W, the number of worlds (conditions x samples).
+        task: an already loaded task stage (else read from ``cfg.scene``).
+        requires_grad: allocate gradients (for linearising the step through ``wp.Tape``).
+    """
+
+    def __init__(self, cfg: WorldConfig, num_worlds: int = 1, task: TaskScene | None = None, requires_grad: bool = False):
+        if num_worlds < 1:
+            raise WgpsError(f"num_worlds must be >= 1, got {num_worlds}")
+        self.cfg = cfg.validate()
+        self.num_worlds = W = num_worlds
+        self.device = wp.get_device(cfg.sim.device) if _device_available(cfg.sim.device) else None
+        if self.device is None:
+            raise WgpsError(f"Warp device {cfg.sim.device!r} is not available on this machine")
+        self.task = task or load_task(cfg.scene)
+        self.gripper = GripperGeometry()
+        self.dt = 1.0 / cfg.sim.control_hz
+        self.horizon = cfg.sim.horizon
+
+        single, info = self._build_single_world()
+        builder = newton.ModelBuilder()
+        builder.replicate(single, copy_count=W)
+        self.model = builder.finalize(device=self.device, requires_grad=requires_grad)
+        self._index(single, info)
+
+        self.solver = newton.solvers.SolverFeatherstone(self.model, use_tile_gemm=cfg.sim.use_tile_gemm)
+        self.collision = newton.CollisionPipeline(self.model)
+        self.contacts = self.collision.contacts()
+        self.state_0 = self.model.state()
+        self.state_1 = self.model.state()
+        self.control = self.model.control()
+        d = self.device
+        self._u = wp.zeros((W, DQ), dtype=float, device=d)
+        self._gravity = wp.zeros(self.model.joint_dof_count, dtype=float, device=d)
+        self._eef = wp.zeros((W, 18), dtype=float, device=d)
+        self._targets = wp.zeros((W, N_POINTS), dtype=wp.vec3, device=d)
+        self._arm_mask = wp.array(self._is_arm_articulation, dtype=bool, device=d)
+        self._finger_f = 0.0
+        self._episode_gains()
+        self.t = 0
+        self.grasps: list[GraspPosture] = []
+        self._camera = None
+        #: Optional :class:`wgps.recording.Recorder` that logs a frame after every control step.
+        self.recorder = None
+        self.reset()
+
+    # -- construction ------------------------------------------------------------------------
+
+    def _build_single_world(self):
+        cfg, task = self.cfg, self.task
+        urdf = find_package_urdf(task.robot_urdf)
+        self.robot = build_right_arm_urdf(urdf, self.gripper)
+        b = newton.ModelBuilder()
+        b.default_shape_cfg.ke = cfg.sim.contact_ke
+        b.default_shape_cfg.kd = cfg.sim.contact_kd
+        b.default_shape_cfg.kf = cfg.sim.contact_kf
+        b.default_shape_cfg.mu = cfg.sim.contact_mu
+        mount = task.robot_base @ self.robot.mount_in_base
+        b.add_urdf(
+            self.robot.urdf_xml,
+            xform=_transform(mount),
+            floating=False,
+            collapse_fixed_joints=True,
+            enable_self_collisions=False,
+        )
+        n_robot_shapes = b.shape_count
+        result = b.add_usd(task.stage, ignore_paths=["/World/Robot", "/World/Camera", "/World/Light"])
+        # Solver contact parameters come from the config, friction from the USD materials.
+        for i in range(b.shape_count):
+            b.shape_material_ke[i] = cfg.sim.contact_ke
+            b.shape_material_kd[i] = cfg.sim.contact_kd
+            b.shape_material_kf[i] = cfg.sim.contact_kf
+            if i < n_robot_shapes:
+                b.shape_material_mu[i] = cfg.sim.contact_mu
+        return b, result
+
+    def _index(self, single: newton.ModelBuilder, info: dict):
+        names = [label.split("/")[-1] for label in single.joint_label]
+        try:
+            arm_j = [names.index(n) for n in ARM_JOINTS]
+            finger_j = [names.index(n) for n in FINGER_JOINTS]
+        except ValueError as exc:
+            raise WgpsError(f"robot model lacks a joint: {exc}") from None
+        body_names = [label.split("/")[-1] for label in single.body_label]
+        hand = body_names.index(HAND_BODY)
+        obj_body = info["path_body_map"].get(OBJECT_PRIM)
+        if obj_body is None:
+            raise WgpsError(f"{OBJECT_PRIM} was not loaded as a rigid body")
+        obj_joint = [j for j in range(single.joint_count) if single.joint_child[j] == obj_body][0]
+        W = self.num_worlds
+        nq, nqd, nb, nj = single.joint_coord_count, single.joint_dof_count, single.body_count, single.joint_count
+        qd_start = single.joint_qd_start
+        q_start = single.joint_q_start
+        self._nq, self._nqd = nq, nqd
+        self.arm_dofs = np.array([[w * nqd + qd_start[j] for j in arm_j] for w in range(W)])
+        self.arm_coords = np.array([[w * nq + q_start[j] for j in arm_j] for w in range(W)])
+        self.finger_dofs = np.array([[w * nqd + qd_start[j] for j in finger_j] for w in range(W)])
+        self.finger_coords = np.array([[w * nq + q_start[j] for j in finger_j] for w in range(W)])
+        self.object_coords = np.array([w * nq + q_start[obj_joint] for w in range(W)])
+        self.object_body = np.array([w * nb + obj_body for w in range(W)])
+        self.hand_body = np.array([w * nb + hand for w in range(W)])
+        arts = self.model.articulation_count // W
+        art_of_joint0 = single.joint_articulation[arm_j[0]]
+        self._is_arm_articulation = [(a % arts) == art_of_joint0 for a in range(self.model.articulation_count)]
+        d = self.device
+        self._arm_dofs_wp = wp.array(self.arm_dofs.astype(np.int32), dtype=int, device=d)
+        self._finger_dofs_wp = wp.array(self.finger_dofs.astype(np.int32), dtype=int, device=d)
+        self._hand_wp = wp.array(self.hand_body.astype(np.int32), dtype=int, device=d)
+        self.effort_limit = np.array([single.joint_effort_limit[qd_start[j]] for j in arm_j])
+        self._effort_wp = wp.array(self.effort_limit, dtype=float, device=d)
+        self.joint_limits = np.array(
+            [[single.joint_limit_lower[qd_start[j]], single.joint_limit_upper[qd_start[j]]] for j in arm_j]
+        )
+        ga = self.robot.gripper_base_in_hand
+        tool = ga @ np.array([0.0, 0.0, self.gripper.tool_offset, 1.0])
+        ys = ga[:3, 1]
+        zs = ga[:3, 2]
+        #: The 3 gripper points in the hand body frame [m]: behind the grasp centre on the approach
+        #: axis, and 4 cm either side of it across the fingers.
+        self.points_local = np.stack([tool[:3] - 0.05 * zs, tool[:3] + 0.04 * ys, tool[:3] - 0.04 * ys])
+        self.tool_in_hand = ga.copy()
+        self.tool_in_hand[:3, 3] = tool[:3]
+        self._points_wp = wp.array(self.points_local, dtype=wp.vec3, device=d)
+        self.initial_q = self.task.initial_q.copy()
+        # Arm armature (rotor inertia) and finger armature; damping stays as the URDF gives it.
+        arm = self.model.joint_armature.numpy()
+        arm[self.arm_dofs.reshape(-1)] = self.cfg.sim.armature
+        arm[self.finger_dofs.reshape(-1)] = self.cfg.sim.finger_armature
+        self.model.joint_armature.assign(arm)
+
+    # -- gains per phase ---------------------------------------------------------------------
+
+    def _set_gains(self, arm_ke: float, arm_kd: float, finger_ke: float, finger_kd: float):
+        ke = self.model.joint_target_ke.numpy()
+        kd = self.model.joint_target_kd.numpy()
+        ke[self.arm_dofs.reshape(-1)] = arm_ke
+        kd[self.arm_dofs.reshape(-1)] = arm_kd
+        ke[self.finger_dofs.reshape(-1)] = finger_ke
+        kd[self.finger_dofs.reshape(-1)] = finger_kd
+        self.model.joint_target_ke.assign(ke)
+        self.model.joint_target_kd.assign(kd)
+
+    def _episode_gains(self):
+        """Episode: arm torque-controlled (zero gains), fingers held open by a PD drive."""
+        g = self.cfg.gripper
+        self._set_gains(0.0, 0.0, g.finger_kp, g.finger_kd)
+        self._finger_f = 0.0
+
+    def _set_targets(self, arm_q: np.ndarray | None, finger_q: float):
+        tq = self.control.joint_target_q.numpy() if self.control.joint_target_q is not None else None
+        tq = self.model.joint_target_q.numpy() if tq is None else tq
+        if arm_q is not None:
+            tq[self.arm_coords] = arm_q
+        tq[self.finger_coords] = finger_q
+        self.control.joint_target_q.assign(tq)
+        self.control.joint_target_qd.zero_()
+
+    # -- episode -----------------------------------------------------------------------------
+
+    def default_conditions(self) -> np.ndarray:
+        """[W, 3] conditions from the config, cycled over the worlds."""
+        c = np.asarray(self.cfg.scene.conditions, dtype=np.float64)
+        return c[np.arange(self.num_worlds) % len(c)]
+
+    def object_pose(self, condition: np.ndarray) -> np.ndarray:
+        """[4, 4] object pose for one condition [dx, dy, yaw]."""
+        base = self.task.object_placement.copy()
+        dx, dy, yaw = condition
+        rz = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
+        pose = base.copy()
+        pose[:3, :3] = rz @ base[:3, :3]
+        pose[0, 3] += dx
+        pose[1, 3] += dy
+        return pose
+
+    def reset(self, conditions: np.ndarray | None = None, object_pose_error: np.ndarray | None = None):
+        """Put every world at the initial arm configuration with the object at its condition.
+
+        Args:
+            conditions: [W, 3] object placements [dx, dy, yaw] (default: the config's, cycled).
+            object_pose_error: [W, 3] error [m] added to the object position *given to the planner*
+                (the true object is not moved).
+        """
+        W = self.num_worlds
+        conditions = self.default_conditions() if conditions is None else np.asarray(conditions, dtype=np.float64)
+        if conditions.shape != (W, 3):
+            raise WgpsError(f"conditions must be [{W}, 3], got {conditions.shape}")
+        q = self.model.joint_q.numpy()
+        q[self.arm_coords] = self.initial_q
+        q[self.finger_coords] = self.gripper.stroke
+        self.grasps = []
+        targets = np.zeros((W, N_POINTS, 3))
+        for w in range(W):
+            pose = self.object_pose(conditions[w])
+            q[self.object_coords[w] : self.object_coords[w] + 3] = pose[:3, 3]
+            q[self.object_coords[w] + 3 : self.object_coords[w] + 7] = _quat_from_matrix(pose[:3, :3])
+            believed = pose.copy()
+            if object_pose_error is not None:
+                believed[:3, 3] += object_pose_error[w]
+            g = plan_grasp(self.task.object_mesh, believed, self.task.table_top_z, self.gripper)
+            self.grasps.append(g)
+            hand_at_grasp = g.tool_pose @ np.linalg.inv(self.tool_in_hand)
+            targets[w] = (hand_at_grasp @ np.c_[self.points_local, np.ones(N_POINTS)].T).T[:, :3]
+        self.target_points = targets
+        self._targets.assign(targets.astype(np.float32))
+        self.model.joint_q.assign(q)
+        self.model.joint_qd.zero_()
+        for s in (self.state_0, self.state_1):
+            s.joint_q.assign(q)
+            s.joint_qd.zero_()
+            newton.eval_fk(self.model, s.joint_q, s.joint_qd, s)
+        self.control.joint_f.zero_()
+        self._episode_gains()
+        self._set_targets(None, self.gripper.stroke)
+        self.t = 0
+        return self.state()
+
+    def _physics(self, substeps: int):
+        dt = self.dt / substeps
+        for _ in range(substeps):
+            self.state_0.clear_forces()
+            self.collision.collide(self.state_0, self.contacts)
+            self.solver.step(self.state_0, self.state_1, self.control, self.contacts, dt)
+            self.state_0, self.state_1 = self.state_1, self.state_0
+        if self.recorder is not None:
+            self.recorder.frame()
+
+    def _compute_gravity(self):
+        newton.eval_inverse_dynamics_passive(self.model, self.state_0, gravity_force=self._gravity, mask=self._arm_mask)
+
+    def _actuate(self, u: np.ndarray | None):
+        if u is None:
+            self._u.zero_()
+        else:
+            u = np.asarray(u, dtype=np.float32)
+            if u.shape != (self.num_worlds, DQ):
+                raise WgpsError(f"torques must be [{self.num_worlds}, {DQ}], got {u.shape}")
+            self._u.assign(u)
+        scale = 1.0 if self.cfg.sim.gravity_compensation else 0.0
+        if scale:
+            self._compute_gravity()
+        wp.launch(
+            _actuate,
+            dim=(self.num_worlds, DQ),
+            inputs=[self._u, self._gravity, self._arm_dofs_wp, self._effort_wp, scale, self._finger_dofs_wp, self._finger_f],
+            outputs=[self.control.joint_f],
+            device=self.device,
+        )
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        """Apply torques ``u: [W, 7]`` [N m] (on top of gravity compensation) for one control step."""
+        self._actuate(u)
+        self._physics(self.cfg.sim.substeps)
+        self.t += 1
+        return self.state()
+
+    def _check_finite(self, arr: np.ndarray, what: str):
+        bad = ~np.isfinite(arr).reshape(arr.shape[0], -1).all(axis=1)
+        if bad.any():
+            raise SimulationError(
+                f"simulation diverged: non-finite {what} in world(s) {np.flatnonzero(bad).tolist()} at control step "
+                f"{self.t} (try more sim.substeps or a smaller sim.contact_kf)"
+            )
+
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Arm joint positions and velocities, each [W, 7]."""
+        q = self.state_0.joint_q.numpy()
+        qd = self.state_0.joint_qd.numpy()
+        return q[self.arm_coords].astype(np.float64), qd[self.arm_dofs].astype(np.float64)
+
+    def eef_state(self) -> np.ndarray:
+        """[W, 18]: the 3 gripper points minus their targets [m], then their velocities [m/s]."""
+        wp.launch(
+            _eef_state,
+            dim=(self.num_worlds, N_POINTS),
+            inputs=[self.state_0.body_q, self.state_0.body_qd, self.model.body_com, self._hand_wp, self._points_wp, self._targets],
+            outputs=[self._eef],
+            device=self.device,
+        )
+        return self._eef.numpy().astype(np.float64)
+
+    def state(self) -> np.ndarray:
+        """x: [W, 32] = [q, qdot, eef point errors, their velocities]."""
+        q, qd = self.joint_state()
+        x = np.concatenate([q, qd, self.eef_state()], axis=1)
+        self._check_finite(x, "state")
+        return x
+
+    def object_poses(self) -> np.ndarray:
+        """[W, 7] object position [m] and quaternion (x, y, z, w)."""
+        return self.state_0.body_q.numpy()[self.object_body].astype(np.float64)
+
+    def hand_poses(self) -> np.ndarray:
+        """[W, 4, 4] grasp-centre (tool) frames in the world."""
+        bq = self.state_0.body_q.numpy()[self.hand_body].astype(np.float64)
+        out = np.zeros((self.num_worlds, 4, 4))
+        for w in range(self.num_worlds):
+            m = np.eye(4)
+            m[:3, :3] = _matrix_from_quat(bq[w, 3:])
+            m[:3, 3] = bq[w, :3]
+            out[w] = m @ self.tool_in_hand
+        return out
+
+    def gravity_torque(self) -> np.ndarray:
+        """[W, 7] g(q), the arm torque that holds the current configuration static [N m]."""
+        self._compute_gravity()
+        return self._gravity.numpy()[self.arm_dofs].astype(np.float64)
+
+    # -- arm placement -----------------------------------------------------------------------
+
+    def set_arm(self, q_arm: np.ndarray, finger_q: float | None = None):
+        """Teleport the arms to ``q_arm: [W, 7]`` at rest (objects untouched)."""
+        q = self.state_0.joint_q.numpy()
+        q[self.arm_coords] = q_arm
+        if finger_q is not None:
+            q[self.finger_coords] = finger_q
+        qd = self.state_0.joint_qd.numpy()
+        qd[self.arm_dofs] = 0.0
+        qd[self.finger_dofs] = 0.0
+        for s in (self.state_0, self.state_1):
+            s.joint_q.assign(q)
+            s.joint_qd.assign(qd)
+            newton.eval_fk(self.model, s.joint_q, s.joint_qd, s)
+
+    # -- grasp -------------------------------------------------------------------------------
+
+    def grasp(self) -> GraspOutcome:
+        """Close the gripper, return the arm to its initial configuration, and judge each world."""
+        cfg, g = self.cfg.grasp, self.cfg.gripper
+        subs = self.cfg.sim.grasp_substeps
+        q_now, _ = self.joint_state()
+        self._set_gains(cfg.arm_kp, cfg.arm_kd, 0.0, g.finger_kd)
+        self._set_targets(q_now, 0.0)
+        self._finger_f = -g.grip_force
+        for _ in range(cfg.close_steps):
+            self._actuate(None)
+            self._physics(subs)
+        self._check_finite(self.state_0.joint_q.numpy()[None], "joint positions")
+        held_0 = self._object_in_tool()
+        for k in range(cfg.return_steps + cfg.hold_steps):
+            s = min(1.0, (k + 1) / cfg.return_steps)
+            blend = 0.5 - 0.5 * math.cos(math.pi * s)
+            self._set_targets(q_now + blend * (self.initial_q - q_now), 0.0)
+            self._actuate(None)
+            self._physics(subs)
+        self._check_finite(self.state_0.joint_q.numpy()[None], "joint positions")
+        held_1 = self._object_in_tool()
+        lift = self._object_bottom() - self.task.table_top_z
+        offset = np.linalg.norm(held_1, axis=1)
+        slip = np.linalg.norm(held_1 - held_0, axis=1)
+        success = (lift > cfg.min_lift) & (offset < cfg.max_offset)
+        self._episode_gains()
+        return GraspOutcome(success=success, lift=lift, offset=offset, slip=slip)
+
+    def _object_in_tool(self) -> np.ndarray:
+        """[W, 3] object centre in the tool frame [m]."""
+        tools = self.hand_poses()
+        obj = self.object_poses()
+        centre = self.task.object_mesh.bounds.mean(axis=0)
+        out = np.zeros((self.num_worlds, 3))
+        for w in range(self.num_worlds):
+            r = _matrix_from_quat(obj[w, 3:])
+            c = obj[w, :3] + r @ centre
+            out[w] = (np.linalg.inv(tools[w]) @ np.r_[c, 1.0])[:3]
+        return out
+
+    def _object_bottom(self) -> np.ndarray:
+        obj = self.object_poses()
+        hull = self.task.object_mesh.convex_hull.vertices
+        return np.array([(hull @ _matrix_from_quat(o[3:]).T + o[:3])[:, 2].min() for o in obj])
+
+    # -- rendering ---------------------------------------------------------------------------
+
+    def render(self) -> np.ndarray:
+        """[W, H, W_px, 3] uint8 RGB images of each world from the scene's fixed camera."""
+        from newton.sensors import SensorCamera
+
+        cam = self.task.camera
+        cc = self.cfg.camera
+        if self._camera is None:
+            sensor = SensorCamera(self.model)
+            light = wp.vec3f(*self.task.light_direction.astype(np.float32))
+            sensor.create_default_light(enable_shadows=cc.shadows, direction=light)
+            sensor.default_render_config.enable_shadows = cc.shadows
+            rays = SensorCamera.compute_camera_rays_pinhole(cc.width, cc.height, camera_fov=cam.vertical_fov, device=self.device)
+            pose = _transform(cam.camera_to_world)
+            transforms = wp.array([pose] * self.num_worlds, dtype=wp.transformf, device=self.device)
+            image = sensor.allocate_image_color(self.num_worlds, cc.width, cc.height)
+            self._camera = (sensor, rays, transforms, image)
+        sensor, rays, transforms, image = self._camera
+        self.model.bvh_refit_shapes(self.state_0)
+        sensor.update(self.state_0, transforms, rays, color_image=image)
+        rgba = image.numpy().view(np.uint8).reshape(self.num_worlds, cc.height, cc.width, 4)
+        return np.ascontiguousarray(rgba[..., :3])
+
+
+def _device_available(name: str) -> bool:
+    try:
+        wp.get_device(name)
+        return True
+    except Exception:
+        return False
