@@ -56,7 +56,7 @@ class SimConfig:
     """Episode length T [control steps]."""
     substeps: int = 16
     """Physics substeps per control step during the episode."""
-    grasp_substeps: int = 32
+    grasp_substeps: int = 64
     """Physics substeps per control step while closing, lifting and returning (contact-rich)."""
     armature: float = 0.1
     """Rotor inertia added to each arm joint [kg m^2] (stabilises Featherstone; Baxter's motors have it)."""
@@ -68,8 +68,11 @@ class SimConfig:
     """Contact normal stiffness [N/m]."""
     contact_kd: float = 1.0
     """Contact normal damping [N s/m]."""
-    contact_kf: float = 30.0
-    """Contact tangential (viscous) friction coefficient [N s/m]; the lever on slip, see STACK_NOTES."""
+    contact_kf: float = 60.0
+    """Contact tangential (viscous) friction coefficient [N s/m] of the grasp phase; the lever on slip
+    (STACK_NOTES). Stable while (contacts x kf x dt_substep / object mass) stays below ~1."""
+    episode_contact_kf: float = 5.0
+    """The same during the episode, whose coarser substeps need a smaller kf for an object resting on the table."""
     contact_mu: float = 1.0
     """Coulomb friction coefficient (caps the tangential force)."""
     gravity_compensation: bool = True
@@ -86,6 +89,8 @@ class GripperConfig:
     """Stiffness of the finger position hold while open [N/m]."""
     finger_kd: float = 20.0
     """Finger damping [N s/m] (limits closing speed to grip_force / finger_kd)."""
+    pad_tilt_deg: float = 0.0
+    """Inward tilt of each finger [deg]: a V-jaw whose squeeze also lifts a round object."""
 
 
 @dataclass
@@ -94,9 +99,9 @@ class GraspConfig:
 
     close_steps: int = 16
     """Control steps to close the fingers."""
-    return_steps: int = 60
+    return_steps: int = 40
     """Control steps to bring the arm back to its initial configuration."""
-    hold_steps: int = 20
+    hold_steps: int = 10
     """Control steps held at the initial configuration before judging."""
     arm_kp: float = 300.0
     """Joint stiffness of the arm's position hold during the return [N m/rad]."""

@@ -140,7 +140,7 @@ class World:
         if self.device is None:
             raise WgpsError(f"Warp device {cfg.sim.device!r} is not available on this machine")
         self.task = task or load_task(cfg.scene)
-        self.gripper = GripperGeometry()
+        self.gripper = GripperGeometry(pad_tilt=math.radians(cfg.gripper.pad_tilt_deg))
         self.dt = 1.0 / cfg.sim.control_hz
         self.horizon = cfg.sim.horizon
 
@@ -272,6 +272,7 @@ class World:
         g = self.cfg.gripper
         self._set_gains(0.0, 0.0, g.finger_kp, g.finger_kd)
         self._finger_f = 0.0
+        self.model.shape_material_kf.fill_(self.cfg.sim.episode_contact_kf)
 
     def _set_targets(self, arm_q: np.ndarray | None, finger_q: float):
         tq = self.control.joint_target_q.numpy() if self.control.joint_target_q is not None else None
@@ -362,6 +363,8 @@ class World:
             u = np.asarray(u, dtype=np.float32)
             if u.shape != (self.num_worlds, DQ):
                 raise WgpsError(f"torques must be [{self.num_worlds}, {DQ}], got {u.shape}")
+            if not np.isfinite(u).all():
+                raise WgpsError(f"non-finite torque command in world(s) {np.flatnonzero(~np.isfinite(u).all(axis=1)).tolist()}")
             self._u.assign(u)
         scale = 1.0 if self.cfg.sim.gravity_compensation else 0.0
         if scale:
@@ -386,7 +389,7 @@ class World:
         if bad.any():
             raise SimulationError(
                 f"simulation diverged: non-finite {what} in world(s) {np.flatnonzero(bad).tolist()} at control step "
-                f"{self.t} (try more sim.substeps or a smaller sim.contact_kf)"
+                f"{self.t} (try more sim.substeps / sim.grasp_substeps or a smaller contact kf)"
             )
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -457,6 +460,7 @@ class World:
         subs = self.cfg.sim.grasp_substeps
         q_now, _ = self.joint_state()
         self._set_gains(cfg.arm_kp, cfg.arm_kd, 0.0, g.finger_kd)
+        self.model.shape_material_kf.fill_(self.cfg.sim.contact_kf)
         self._set_targets(q_now, 0.0)
         self._finger_f = -g.grip_force
         for _ in range(cfg.close_steps):
@@ -505,7 +509,8 @@ class World:
         cam = self.task.camera
         cc = self.cfg.camera
         if self._camera is None:
-            sensor = SensorCamera(self.model)
+            # A light grey backdrop (the default is black) so the dark robot stands out.
+            sensor = SensorCamera(self.model, default_clear_data=SensorCamera.ClearData(clear_color=0xFFB4B4B4))
             light = wp.vec3f(*self.task.light_direction.astype(np.float32))
             sensor.create_default_light(enable_shadows=cc.shadows, direction=light)
             sensor.default_render_config.enable_shadows = cc.shadows

@@ -78,7 +78,7 @@ class GripperGeometry:
     """Maximum travel of each finger's root; see :attr:`max_opening` for the fingertips."""
     finger_length: float = 0.08
     """Finger length along the approach axis."""
-    finger_width: float = 0.022
+    finger_width: float = 0.035
     """Finger width across the approach axis and the closing direction."""
     finger_thickness: float = 0.012
     """Finger thickness along the closing direction."""

@@ -1,0 +1,44 @@
+"""The scripted grasp (IK to the planned posture, close, return) holds each of the six objects."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import make_world
+from wgps.grasp.planner import GraspError, plan_grasp
+from wgps.grasp.scripted import scripted_grasp
+from wgps.scene.robot import GripperGeometry
+
+OBJECTS = ["cylinder", "cube", "sphere", "duck", "nut", "mechanical_part"]
+
+
+@pytest.mark.parametrize("name", OBJECTS)
+def test_scripted_grasp_holds(name):
+    world = make_world(2, f"scene.object={name}", "scene.conditions=[[0.0, 0.0, 0.0], [0.03, -0.03, 0.7]]")
+    out = scripted_grasp(world)
+    assert out.success.all(), f"{name}: lift {out.lift}, offset {out.offset}, slip {out.slip}"
+    assert (out.slip < 0.04).all()
+
+
+def test_box_grasp_closes_across_faces():
+    import trimesh
+
+    box = trimesh.creation.box(extents=(0.04, 0.06, 0.05))
+    box.apply_translation([0, 0, 0.025])
+    pose = np.eye(4)
+    c, s = np.cos(0.3), np.sin(0.3)
+    pose[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    g = plan_grasp(box, pose, 0.0, GripperGeometry())
+    closing = g.tool_pose[:3, 1]
+    assert abs(abs(closing @ pose[:3, 0]) - 1.0) < 1e-3  # along the box's short (x) side
+    assert g.width == pytest.approx(0.04, abs=1e-3)
+    assert g.tool_pose[:3, 2] @ np.array([0, 0, -1.0]) == pytest.approx(1.0)
+
+
+def test_object_too_large_for_gripper():
+    import trimesh
+
+    big = trimesh.creation.box(extents=(0.2, 0.2, 0.05))
+    with pytest.raises(GraspError, match="too large for the gripper"):
+        plan_grasp(big, np.eye(4), 0.0, GripperGeometry())

@@ -1,0 +1,115 @@
+"""The Newton world: model contents, motion under gravity, batching, images, bad input."""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from conftest import make_world
+from wgps.errors import SimulationError, WgpsError
+from wgps.scene.robot import ARM_JOINTS, find_package_urdf
+
+
+def test_model_matches_urdf(cylinder_world):
+    w = cylinder_world
+    urdf = ET.parse(find_package_urdf(w.task.robot_urdf)).getroot()
+    limits = {j.get("name"): j.find("limit").attrib for j in urdf.findall("joint") if j.find("limit") is not None}
+    lower = w.model.joint_limit_lower.numpy()[w.arm_dofs[0]]
+    upper = w.model.joint_limit_upper.numpy()[w.arm_dofs[0]]
+    effort = w.model.joint_effort_limit.numpy()[w.arm_dofs[0]]
+    for i, name in enumerate(ARM_JOINTS):
+        assert lower[i] == pytest.approx(float(limits[name]["lower"]), abs=1e-5)
+        assert upper[i] == pytest.approx(float(limits[name]["upper"]), abs=1e-5)
+        assert effort[i] == pytest.approx(float(limits[name]["effort"]))
+    masses = {link.get("name"): float(link.find("inertial/mass").get("value")) for link in urdf.findall("link") if link.find("inertial/mass") is not None}
+    labels = [label.split("/")[-1] for label in w.model.body_label]
+    body_mass = w.model.body_mass.numpy()
+    assert body_mass[labels.index("right_upper_shoulder")] == pytest.approx(masses["right_upper_shoulder"], rel=1e-5)
+    # Fixed joints were collapsed: the wrist carries the hand and the gripper base.
+    expect = masses["right_wrist"] + masses["right_hand_link"] + masses["right_gripper_base_link"]
+    assert body_mass[labels.index("right_wrist")] == pytest.approx(expect, rel=1e-3)
+    assert w.object_poses()[0, 2] == pytest.approx(w.task.table_top_z, abs=1e-6)
+
+
+def test_state_vector(cylinder_world):
+    w = cylinder_world
+    x = w.reset()
+    assert x.shape == (1, 32) and x.dtype == np.float64
+    assert np.allclose(x[0, :7], w.task.initial_q, atol=1e-6)
+    assert np.allclose(x[0, 7:14], 0.0) and np.allclose(x[0, 23:], 0.0)
+    # eef point errors: the gripper starts above the grasp, so the error points up.
+    errs = x[0, 14:23].reshape(3, 3)
+    assert np.all(errs[:, 2] > 0.1)
+
+
+def test_gravity_compensation_holds_and_gravity_pulls():
+    held = make_world(1)
+    held.reset()
+    for _ in range(10):
+        x = held.step(np.zeros((1, 7)))
+    assert np.abs(x[0, :7] - held.initial_q).max() < 2e-3
+    free = make_world(1, "sim.gravity_compensation=false")
+    x0 = free.reset()
+    z0 = free.hand_poses()[0, 2, 3]
+    for _ in range(10):
+        x = free.step(np.zeros((1, 7)))
+    drop = z0 - free.hand_poses()[0, 2, 3]
+    # 0.25 s of falling with joint damping and limits: the hand drops, but by less than free fall.
+    assert 0.005 < drop < 0.5 * 9.81 * 0.25**2
+    assert np.isfinite(x).all() and np.abs(x[0, 7:14]).max() > 0.05
+    # The eef velocity rows agree with the finite difference of the eef position rows.
+    x1 = free.step(np.zeros((1, 7)))
+    fd = (x1[0, 14:23] - x[0, 14:23]) / free.dt
+    assert np.abs(fd - 0.5 * (x[0, 23:] + x1[0, 23:])).max() < 0.05 * np.abs(fd).max() + 1e-3
+
+
+def test_batched_worlds_match_single_world():
+    rng = np.random.default_rng(0)
+    conds = np.array([[0.0, 0.0, 0.0], [0.03, -0.02, 0.4], [-0.02, 0.03, 1.0]])
+    torques = rng.normal(0.0, 3.0, size=(8, 3, 7))
+    batch = make_world(3)
+    batch.reset(conds)
+    for u in torques:
+        xb = batch.step(u)
+    single = make_world(1)
+    for i in range(3):
+        single.reset(conds[i : i + 1])
+        for u in torques:
+            xs = single.step(u[i : i + 1])
+        assert np.abs(xs[0] - xb[i]).max() < 1e-5
+
+
+def test_image_shows_the_object(cylinder_world):
+    w = cylinder_world
+    w.reset()
+    img = w.render()
+    assert img.shape == (1, 150, 150, 3) and img.dtype == np.uint8
+    w.reset(np.array([[0.0, 0.0, 0.0]]))
+    q = w.state_0.joint_q.numpy()
+    q[w.object_coords[0] + 2] -= 5.0  # sink the object out of view
+    w.state_0.joint_q.assign(q)
+    import newton
+
+    newton.eval_fk(w.model, w.state_0.joint_q, w.state_0.joint_qd, w.state_0)
+    without = w.render()
+    changed = np.any(img[0] != without[0], axis=-1)
+    assert 10 < changed.sum() < 2000  # a 5 cm object seen from ~0.9 m: tens to hundreds of pixels
+    w.reset()
+
+
+def test_bad_torques_and_nan(cylinder_world):
+    w = cylinder_world
+    w.reset()
+    with pytest.raises(WgpsError, match=r"torques must be \[1, 7\]"):
+        w.step(np.zeros((2, 7)))
+    with pytest.raises(WgpsError, match="non-finite torque"):
+        w.step(np.full((1, 7), np.nan))
+    qd = w.state_0.joint_qd.numpy()
+    qd[w.arm_dofs[0, 3]] = np.nan  # a diverged solver leaves NaNs in the state
+    w.state_0.joint_qd.assign(qd)
+    with pytest.raises(SimulationError, match=r"simulation diverged: non-finite state in world\(s\) \[0\]"):
+        w.step(np.zeros((1, 7)))
+    w.reset()
+    assert np.isfinite(w.state()).all()

@@ -1,0 +1,79 @@
+"""Benchmark the world: control steps per second for batches of worlds, and milliseconds per image.
+
+    python tools/bench_world.py [--worlds 1,10,100] [--steps 20] [--json] [--section.key value ...]
+
+A control step is one 40 Hz torque command (sim.substeps physics substeps, with collision detection
+every substep). Random torques keep the arm moving; the first step of each batch is a warm-up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from wgps.config import WorldConfig, load_config, split_cli_overrides  # noqa: E402
+from wgps.errors import cli_main  # noqa: E402
+
+
+def bench_steps(cfg, worlds: int, steps: int) -> dict:
+    from wgps.world import World
+
+    world = World(cfg, num_worlds=worlds)
+    rng = np.random.default_rng(0)
+    world.step(rng.normal(0, 2.0, (worlds, 7)))
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        world.step(rng.normal(0, 2.0, (worlds, 7)))
+    dt = (time.perf_counter() - t0) / steps
+    return {"worlds": worlds, "ms_per_control_step": 1000 * dt, "world_steps_per_s": worlds / dt, "world": world}
+
+
+def bench_render(world, repeats: int) -> float:
+    world.render()
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        world.render()
+    return 1000 * (time.perf_counter() - t0) / (repeats * world.num_worlds)
+
+
+@cli_main
+def main(argv: list[str] | None = None) -> int:
+    argv, overrides = split_cli_overrides(sys.argv[1:] if argv is None else argv)
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", default=None)
+    p.add_argument("--worlds", default="1,10,100")
+    p.add_argument("--steps", type=int, default=20)
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    import warp as wp
+
+    wp.config.quiet = True
+    cfg = load_config(WorldConfig, args.config, overrides)
+    result = {"device": cfg.sim.device, "substeps": cfg.sim.substeps, "control_hz": cfg.sim.control_hz, "batches": []}
+    render_world = None
+    for w in [int(v) for v in args.worlds.split(",")]:
+        r = bench_steps(cfg, w, args.steps)
+        world = r.pop("world")
+        if render_world is None or w == 10:
+            render_world = world
+        result["batches"].append(r)
+        if not args.json:
+            print(f"{w:>5} worlds: {r['ms_per_control_step']:8.1f} ms per control step, {r['world_steps_per_s']:8.0f} world-steps/s", flush=True)
+    result["ms_per_image"] = bench_render(render_world, 3)
+    result["image_worlds"] = render_world.num_worlds
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"rendering: {result['ms_per_image']:.1f} ms per 150x150 image ({render_world.num_worlds} views per call)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
