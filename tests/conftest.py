@@ -9,6 +9,7 @@ import pytest
 import warp as wp
 
 wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING
 os.environ.setdefault("WGPS_QUIET", "1")
 
 

@@ -103,3 +103,34 @@ def test_right_arm_matches_urdf():
     links = {link.get("name"): link for link in ET.fromstring(desc.urdf_xml).findall("link")}
     assert float(links["right_upper_shoulder"].find("inertial/mass").get("value")) == pytest.approx(5.70044)
     assert desc.gripper.max_opening > 0.07  # wider than the largest object's narrowest width
+
+
+def test_inspect_json_render_record(tmp_path):
+    import json
+
+    png, usda = tmp_path / "view.png", tmp_path / "roll.usda"
+    r = subprocess.run(
+        [sys.executable, "tools/inspect_scene.py", str(TASK), "--json", "--render", str(png), "--record", str(usda), "--steps", "3"],
+        cwd=PROJECT_ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert [j["name"] for j in summary["joints"][:7]] == list(ARM_JOINTS)
+    assert summary["camera"]["resolution"] == [150, 150]
+    assert png.stat().st_size > 500
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(usda))
+    assert stage.GetEndTimeCode() >= 3
+
+
+def test_object_too_large_is_one_line(tmp_path):
+    import trimesh
+
+    big = tmp_path / "crate.stl"
+    trimesh.creation.box(extents=(0.15, 0.12, 0.05)).export(big)
+    r = subprocess.run([sys.executable, "tools/inspect_scene.py", str(TASK), "--object", str(big)], cwd=PROJECT_ROOT, capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "error: object is too large for the gripper" in r.stderr and "Traceback" not in r.stderr

@@ -24,12 +24,19 @@ from wgps.config import WorldConfig, load_config  # noqa: E402
 from wgps.errors import WgpsError, cli_main  # noqa: E402
 from wgps.scene import stage as scene_stage  # noqa: E402
 
-JOINT_TYPES = {0: "prismatic", 1: "revolute", 2: "ball", 3: "fixed", 4: "free", 5: "distance", 6: "d6", 7: "cable"}
-SHAPE_TYPES = {1: "plane", 2: "sphere", 3: "capsule", 4: "ellipsoid", 5: "cone", 6: "cylinder", 7: "box", 8: "mesh", 9: "convex_mesh"}
+
+
+def _enum_name(enum, value: int) -> str:
+    try:
+        return enum(int(value)).name.lower()
+    except ValueError:
+        return str(value)
 
 
 def summarise(world) -> dict:
     """The first world of ``world``'s model, as plain data."""
+    import newton
+
     m = world.model
     nb = m.body_count // world.num_worlds
     nj = m.joint_count // world.num_worlds
@@ -45,11 +52,11 @@ def summarise(world) -> dict:
     joints = []
     for j in range(nj):
         dofs = list(range(qd_start[j], qd_start[j + 1]))
-        entry = {"name": m.joint_label[j].split("/")[-1], "type": JOINT_TYPES.get(int(jt[j]), str(jt[j]))}
+        entry = {"name": m.joint_label[j].split("/")[-1], "type": _enum_name(newton.JointType, jt[j])}
         if len(dofs) == 1:
             d = dofs[0]
             entry.update(
-                axis=np.round(axes[d], 4).tolist(),
+                axis=np.round(axes[d].astype(np.float64), 4).tolist(),
                 limits=[round(float(lower[d]), 4), round(float(upper[d]), 4)],
                 effort=float(effort[d]),
                 armature=float(arm[d]),
@@ -59,6 +66,7 @@ def summarise(world) -> dict:
     sb = m.shape_body.numpy()
     scale = m.shape_scale.numpy()
     mu = m.shape_material_mu.numpy()
+    ke, kd, kf = m.shape_material_ke.numpy(), m.shape_material_kd.numpy(), m.shape_material_kf.numpy()
     flags = m.shape_flags.numpy()
     shapes = []
     for s in range(ns):
@@ -66,10 +74,13 @@ def summarise(world) -> dict:
         shapes.append(
             {
                 "label": m.shape_label[s].split("/")[-1] if m.shape_label else str(s),
-                "type": SHAPE_TYPES.get(int(st[s]), str(st[s])),
+                "type": _enum_name(newton.GeoType, st[s]),
                 "body": labels[body].split("/")[-1] if body >= 0 else "static",
-                "size": np.round(scale[s], 4).tolist(),
+                "size": np.round(scale[s].astype(np.float64), 4).tolist(),
                 "mu": round(float(mu[s]), 3),
+                "ke": float(ke[s]),
+                "kd": float(kd[s]),
+                "kf": float(kf[s]),
                 "collides": bool(flags[s] & 2),
             }
         )
@@ -125,10 +136,11 @@ def print_summary(s: dict) -> None:
         if "axis" in j:
             extra = f" axis {j['axis']} limits {j['limits']} effort {j['effort']:g} armature {j['armature']:g}"
         print(f"  {j['name']:<22} {j['type']:<10}{extra}")
-    print("\nshapes")
+    print("\nshapes (size: box half-extents; cylinder radius, half-height; sphere radius) [m]")
     for sh in s["shapes"]:
         coll = "collider" if sh["collides"] else "visual"
-        print(f"  {sh['type']:<11} on {sh['body']:<24} {coll:<8} size {sh['size']} mu {sh['mu']}")
+        material = f"mu {sh['mu']:g} ke {sh['ke']:g} kd {sh['kd']:g} kf {sh['kf']:g}" if sh["collides"] else ""
+        print(f"  {sh['type']:<11} on {sh['body']:<24} {coll:<8} size {sh['size']} {material}")
 
 
 @cli_main

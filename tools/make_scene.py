@@ -25,8 +25,8 @@ BAXTER_BASE_Z = 0.93
 OBJECT_XY = (0.70, -0.30)
 # Arm configuration (right_s0..right_w2 [rad]) with the gripper ~25 cm above the object, pointing down.
 INITIAL_Q = (0.93, -0.80, -0.31, 1.56, 0.28, 0.86, -0.27)
-CAMERA_EYE = (1.45, -0.30, 1.20)
-CAMERA_TARGET = (0.70, -0.30, 0.82)
+CAMERA_EYE = (1.40, -0.30, 1.25)
+CAMERA_TARGET = (0.70, -0.30, 0.90)
 CAMERA_VFOV_DEG = 40.0
 
 

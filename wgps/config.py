@@ -56,6 +56,8 @@ class SimConfig:
     """Episode length T [control steps]."""
     substeps: int = 16
     """Physics substeps per control step during the episode."""
+    collide_every: int = 1
+    """Run collision detection every this many episode substeps (the grasp phase always runs it every substep)."""
     grasp_substeps: int = 64
     """Physics substeps per control step while closing, lifting and returning (contact-rich)."""
     armature: float = 0.1
@@ -141,7 +143,7 @@ class WorldConfig:
         s = self.sim
         if s.solver != "featherstone":
             raise ConfigError(f"sim.solver = {s.solver!r}: only 'featherstone' is supported")
-        for name in ("substeps", "grasp_substeps", "horizon"):
+        for name in ("substeps", "grasp_substeps", "horizon", "collide_every"):
             if getattr(s, name) < 1:
                 raise ConfigError(f"sim.{name} must be >= 1, got {getattr(s, name)}")
         if s.control_hz <= 0:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 import sys
 
 
@@ -19,6 +20,7 @@ def cli_main(func):
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
+        quiet_warp()
         try:
             return func(*args, **kwargs)
         except WgpsError as exc:
@@ -29,3 +31,13 @@ def cli_main(func):
             sys.exit(130)
 
     return wrapper
+
+
+def quiet_warp() -> None:
+    """Silence Warp's per-module load messages in command-line tools (``WGPS_VERBOSE=1`` keeps them)."""
+    if os.environ.get("WGPS_VERBOSE"):
+        return
+    import warp as wp
+
+    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +40,9 @@ class Recorder:
         self.frames += 1
 
     def close(self) -> None:
-        self.viewer.close()
+        # ViewerUSD announces the file on stdout; keep stdout clean for --json output.
+        with contextlib.redirect_stdout(sys.stderr):
+            self.viewer.close()
 
 
 def record_rollout(world, path: str | Path, torques: np.ndarray, grasp: bool = False):

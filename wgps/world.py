@@ -343,11 +343,12 @@ class World:
         self.t = 0
         return self.state()
 
-    def _physics(self, substeps: int):
+    def _physics(self, substeps: int, collide_every: int = 1):
         dt = self.dt / substeps
-        for _ in range(substeps):
+        for i in range(substeps):
             self.state_0.clear_forces()
-            self.collision.collide(self.state_0, self.contacts)
+            if i % collide_every == 0:
+                self.collision.collide(self.state_0, self.contacts)
             self.solver.step(self.state_0, self.state_1, self.control, self.contacts, dt)
             self.state_0, self.state_1 = self.state_1, self.state_0
         if self.recorder is not None:
@@ -380,7 +381,7 @@ class World:
     def step(self, u: np.ndarray) -> np.ndarray:
         """Apply torques ``u: [W, 7]`` [N m] (on top of gravity compensation) for one control step."""
         self._actuate(u)
-        self._physics(self.cfg.sim.substeps)
+        self._physics(self.cfg.sim.substeps, self.cfg.sim.collide_every)
         self.t += 1
         return self.state()
 

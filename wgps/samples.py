@@ -1,0 +1,63 @@
+"""The Samples container shared by every stage of the algorithm."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from wgps.errors import WgpsError
+
+
+@dataclass
+class Samples:
+    """N sampled trajectories of T steps.
+
+    ``x[n, t]`` is the state before action ``u[n, t]``; ``x[n, t + 1]`` the state after it.
+    """
+
+    x: np.ndarray
+    """[N, T, dX] states (float64)."""
+    u: np.ndarray
+    """[N, T, dU] actions: joint torques on top of gravity compensation [N m] (float64)."""
+    obs_image: np.ndarray | None = None
+    """[N, T, H, W, 3] uint8 camera images, if rendered."""
+    grasp_success: np.ndarray | None = None
+    """[N] bool grasp outcome, if the grasp routine ran."""
+    condition: np.ndarray | None = None
+    """[N] index of the condition each sample was drawn in."""
+
+    def __post_init__(self):
+        self.x = np.asarray(self.x, dtype=np.float64)
+        self.u = np.asarray(self.u, dtype=np.float64)
+        if self.x.ndim != 3 or self.u.ndim != 3 or self.x.shape[:2] != self.u.shape[:2]:
+            raise WgpsError(f"Samples need x [N, T, dX] and u [N, T, dU] with matching N, T; got {self.x.shape}, {self.u.shape}")
+
+    @property
+    def N(self) -> int:
+        return self.x.shape[0]
+
+    @property
+    def T(self) -> int:
+        return self.x.shape[1]
+
+    @property
+    def dX(self) -> int:
+        return self.x.shape[2]
+
+    @property
+    def dU(self) -> int:
+        return self.u.shape[2]
+
+    def take(self, index) -> Samples:
+        """The samples at ``index`` (array of sample indices or a slice)."""
+        pick = lambda a: None if a is None else a[index]  # noqa: E731
+        return Samples(self.x[index], self.u[index], pick(self.obs_image), pick(self.grasp_success), pick(self.condition))
+
+    @staticmethod
+    def concatenate(parts: list[Samples]) -> Samples:
+        def cat(name):
+            arrays = [getattr(p, name) for p in parts]
+            return None if any(a is None for a in arrays) else np.concatenate(arrays)
+
+        return Samples(cat("x"), cat("u"), cat("obs_image"), cat("grasp_success"), cat("condition"))
