@@ -128,8 +128,32 @@ class CameraConfig:
 
 
 @dataclass
+class DynamicsConfig:
+    """How the linear-Gaussian dynamics are obtained from samples."""
+
+    kind: str = "analytic"
+    """"analytic" (Newton's differentiable step), "fitted" (GPS's regression with a GMM prior) or "analytic+fitted"."""
+    analytic_mode: str = "tape"
+    """Analytic Jacobians by "tape" (reverse mode, wp.Tape) or "fd" (batched one-sided finite differences)."""
+    fd_eps: float = 1e-3
+    """Perturbation of the "fd" mode [rad, rad/s, N m]."""
+    covar_floor: float = 1e-6
+    """Added to the analytic model's residual covariance (its noise estimate)."""
+    buffer_trajectories: int = 20
+    """Fitted: recent trajectories kept for the GMM prior."""
+    min_samples_per_cluster: int = 20
+    """Fitted: mixture points per cluster at least."""
+    max_clusters: int = 50
+    """Fitted: mixture clusters at most."""
+    prior_strength: float = 1.0
+    """Fitted: weight of the GMM prior."""
+    analytic_prior_samples: float = 20.0
+    """analytic+fitted: weight of the analytic prior, in pseudo-samples."""
+
+
+@dataclass
 class WorldConfig:
-    """Everything the simulated world needs."""
+    """The whole configuration; the world reads seed, scene, sim, gripper, grasp and camera."""
 
     seed: int = 0
     """Random seed of placements and noise."""
@@ -138,6 +162,7 @@ class WorldConfig:
     gripper: GripperConfig = field(default_factory=GripperConfig)
     grasp: GraspConfig = field(default_factory=GraspConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
+    dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
 
     def validate(self) -> WorldConfig:
         s = self.sim
@@ -155,6 +180,10 @@ class WorldConfig:
                 raise ConfigError(f"scene.conditions entries are [dx, dy, yaw], got {c}")
         if self.scene.object_scale <= 0 or self.scene.object_mass <= 0:
             raise ConfigError("scene.object_scale and scene.object_mass must be > 0")
+        if self.dynamics.kind not in ("analytic", "fitted", "analytic+fitted"):
+            raise ConfigError(f"dynamics.kind = {self.dynamics.kind!r}: expected analytic, fitted or analytic+fitted")
+        if self.dynamics.analytic_mode not in ("tape", "fd"):
+            raise ConfigError(f"dynamics.analytic_mode = {self.dynamics.analytic_mode!r}: expected tape or fd")
         if self.camera.width < 8 or self.camera.height < 8:
             raise ConfigError("camera.width and camera.height must be >= 8")
         return self

@@ -432,6 +432,15 @@ class World:
             out[w] = m @ self.tool_in_hand
         return out
 
+    def mass_matrix(self) -> np.ndarray:
+        """[W, 7, 7] joint-space mass matrix of the arm (armature included) [kg m^2]."""
+        m = self.model
+        M = wp.zeros((m.articulation_count, m.max_dofs_per_articulation, m.max_dofs_per_articulation), dtype=float, device=self.device)
+        newton.eval_inverse_dynamics_passive(m, self.state_0, mass_matrix=M, mask=self._arm_mask)
+        arts = np.flatnonzero(self._is_arm_articulation)
+        local = self.arm_dofs[0] - self.arm_dofs[0].min()
+        return M.numpy()[arts][:, local][:, :, local].astype(np.float64)
+
     def gravity_torque(self) -> np.ndarray:
         """[W, 7] g(q), the arm torque that holds the current configuration static [N m]."""
         self._compute_gravity()

@@ -1,0 +1,286 @@
+"""Analytic linearisation from Newton's differentiable step (``wp.Tape`` through Featherstone).
+
+All time steps are linearised at once: the trajectory's T - 1 (state, torque) pairs are the
+T - 1 worlds of one model, one control step (all its substeps, torque held) is recorded on a
+tape, and each backward pass seeds one output row in every world, so a whole trajectory costs 14
+backward passes through the solver, plus 18 cheap ones through forward kinematics for the
+end-effector rows (chain rule: the eef points and their velocities are functions of the next
+joint state).
+
+Featherstone keeps its mass-matrix buffers on the solver instance and each substep overwrites
+them, which corrupts gradients over several substeps (STACK_NOTES): the tape uses one solver
+instance per substep. Contacts are detected once at the start of the control step (outside the
+tape) and then act through the contact force, so gradients flow through penetration depth with
+the contact frame frozen.
+
+``mode = "fd"`` gives one-sided finite differences of the same step instead, every perturbation a
+world of one model (one forward pass); it stays usable where the tape is not (e.g. a solver
+without gradients), but is wrong within ~0.05 rad of a joint limit (stiff limit penalty).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+import newton
+from wgps.config import WorldConfig
+from wgps.dynamics.base import Dynamics, DynamicsError, LinearDynamics, residual_covariance
+from wgps.samples import Samples
+from wgps.world import DQ, DX, World, _actuate, _eef_state
+
+DU = DQ
+
+
+@wp.kernel
+def _gather_joint_state(
+    joint_q: wp.array[float],
+    joint_qd: wp.array[float],
+    coords: wp.array2d[int],
+    dofs: wp.array2d[int],
+    out: wp.array2d[float],
+):
+    w, j = wp.tid()
+    out[w, j] = joint_q[coords[w, j]]
+    out[w, DQ + j] = joint_qd[dofs[w, j]]
+
+
+@wp.kernel
+def _seed_row(row: int, grad: wp.array2d[float]):
+    w = wp.tid()
+    grad[w, row] = 1.0
+
+
+class StepLinearizer:
+    """Jacobians of one control step at many (x, u) points, as worlds of one Newton model.
+
+    Args:
+        cfg: the world config (its substeps, solver and contact settings are linearised).
+        num_points: how many (x, u) points are linearised together (T - 1 for a trajectory).
+        mode: ``"tape"`` (reverse mode through ``wp.Tape``) or ``"fd"`` (one-sided differences).
+        fd_eps: perturbation of the ``"fd"`` mode [rad, rad/s, N m].
+    """
+
+    def __init__(self, cfg: WorldConfig, num_points: int, mode: str = "tape", fd_eps: float = 1e-3):
+        if mode not in ("tape", "fd"):
+            raise DynamicsError(f"analytic mode must be 'tape' or 'fd', got {mode!r}")
+        self.mode, self.fd_eps, self.P = mode, fd_eps, num_points
+        n_worlds = num_points if mode == "tape" else num_points * (1 + 2 * DQ + DU)
+        self.world = World(cfg, num_worlds=n_worlds, requires_grad=(mode == "tape"))
+        w = self.world
+        self.substeps = cfg.sim.substeps
+        d = w.device
+        self._coords = wp.array(w.arm_coords.astype(np.int32), dtype=int, device=d)
+        self._dofs = wp.array(w.arm_dofs.astype(np.int32), dtype=int, device=d)
+        if mode == "tape":
+            m = w.model
+            self.states = [m.state(requires_grad=True) for _ in range(self.substeps + 1)]
+            self.solvers = [
+                newton.solvers.SolverFeatherstone(m, use_tile_gemm=cfg.sim.use_tile_gemm) for _ in range(self.substeps)
+            ]
+            self.control = m.control(requires_grad=True)
+            self.u = wp.zeros((n_worlds, DU), dtype=float, device=d, requires_grad=True)
+            self.gravity = wp.zeros(m.joint_dof_count, dtype=float, device=d, requires_grad=True)
+            self.x_next = wp.zeros((n_worlds, 2 * DQ), dtype=float, device=d, requires_grad=True)
+            self.kin_state = m.state(requires_grad=True)
+            self.eef = wp.zeros((n_worlds, 18), dtype=float, device=d, requires_grad=True)
+
+    # -- placing the points ------------------------------------------------------------------
+
+    def _place(self, q: np.ndarray, qd: np.ndarray, condition: np.ndarray, state):
+        w = self.world
+        key = tuple(np.round(condition, 9))
+        if getattr(self, "_condition", None) != key:
+            w.reset(np.repeat(condition[None], w.num_worlds, axis=0))
+            self._condition = key
+        jq = w.state_0.joint_q.numpy()
+        jqd = w.state_0.joint_qd.numpy()
+        jq[w.arm_coords] = q
+        jqd[w.arm_dofs] = qd
+        state.joint_q.assign(jq)
+        state.joint_qd.assign(jqd)
+        newton.eval_fk(w.model, state.joint_q, state.joint_qd, state)
+
+    # -- tape --------------------------------------------------------------------------------
+
+    def _forward_tape(self, u: np.ndarray):
+        w, m = self.world, self.world.model
+        s0 = self.states[0]
+        w.collision.collide(s0, w.contacts)  # contact set frozen over the control step
+        self.u.assign(u.astype(np.float32))
+        self.control.joint_target_q.assign(w.control.joint_target_q)
+        if w.cfg.sim.gravity_compensation:
+            # Off the tape: Newton's inverse-dynamics kernels give wrong adjoints, so dg/dq is
+            # added by the chain rule in _linearize_tape.
+            newton.eval_inverse_dynamics_passive(m, s0, gravity_force=self.gravity, mask=w._arm_mask)
+        tape = wp.Tape()
+        with tape:
+            wp.launch(
+                _actuate,
+                dim=(w.num_worlds, DQ),
+                inputs=[self.u, self.gravity, w._arm_dofs_wp, w._effort_wp, 1.0 if w.cfg.sim.gravity_compensation else 0.0, w._finger_dofs_wp, 0.0],
+                outputs=[self.control.joint_f],
+                device=w.device,
+            )
+            dt = w.dt / self.substeps
+            for k in range(self.substeps):
+                self.states[k].clear_forces()
+                self.solvers[k].step(self.states[k], self.states[k + 1], self.control, w.contacts, dt)
+            wp.launch(
+                _gather_joint_state,
+                dim=(w.num_worlds, DQ),
+                inputs=[self.states[-1].joint_q, self.states[-1].joint_qd, self._coords, self._dofs],
+                outputs=[self.x_next],
+                device=w.device,
+            )
+        return tape
+
+    def _eef_jacobian(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """eef rows [P, 18] at (q, qd) and their Jacobian [P, 18, 14] w.r.t. (q, qd)."""
+        w, m = self.world, self.world.model
+        s = self.kin_state
+        jq = self.states[-1].joint_q.numpy()
+        jqd = self.states[-1].joint_qd.numpy()
+        jq[w.arm_coords] = q
+        jqd[w.arm_dofs] = qd
+        jq_wp = wp.array(jq, dtype=float, device=w.device, requires_grad=True)
+        jqd_wp = wp.array(jqd, dtype=float, device=w.device, requires_grad=True)
+        tape = wp.Tape()
+        with tape:
+            newton.eval_fk(m, jq_wp, jqd_wp, s)
+            wp.launch(
+                _eef_state,
+                dim=(w.num_worlds, 3),
+                inputs=[s.body_q, s.body_qd, m.body_com, w._hand_wp, w._points_wp, w._targets],
+                outputs=[self.eef],
+                device=w.device,
+            )
+        e = self.eef.numpy().astype(np.float64)
+        J = np.zeros((w.num_worlds, 18, 2 * DQ))
+        for row in range(18):
+            tape.zero()
+            seed = wp.zeros_like(self.eef)
+            wp.launch(_seed_row, dim=w.num_worlds, inputs=[row, seed], device=w.device)
+            tape.backward(grads={self.eef: seed})
+            J[:, row, :DQ] = jq_wp.grad.numpy()[w.arm_coords]
+            J[:, row, DQ:] = jqd_wp.grad.numpy()[w.arm_dofs]
+        return e, J
+
+    def _linearize_tape(self, q, qd, u, condition):
+        w = self.world
+        self._place(q, qd, condition, self.states[0])
+        tape = self._forward_tape(u)
+        y = self.x_next.numpy().astype(np.float64)  # [P, 14] next (q, qd)
+        J = np.zeros((w.num_worlds, 2 * DQ, 2 * DQ + DU))
+        for row in range(2 * DQ):
+            tape.zero()
+            seed = wp.zeros_like(self.x_next)
+            wp.launch(_seed_row, dim=w.num_worlds, inputs=[row, seed], device=w.device)
+            tape.backward(grads={self.x_next: seed})
+            J[:, row, :DQ] = self.states[0].joint_q.grad.numpy()[w.arm_coords]
+            J[:, row, DQ : 2 * DQ] = self.states[0].joint_qd.grad.numpy()[w.arm_dofs]
+            J[:, row, 2 * DQ :] = self.u.grad.numpy()
+        tape.zero()
+        if w.cfg.sim.gravity_compensation:
+            # x' = f(x, u + g(q)): d x'/dq += (d x'/du) (dg/dq) while |u + g| is inside the effort limit.
+            dg = self._gravity_jacobian(q, condition)
+            tau = u + self._gravity_at(q, condition)
+            inside = (np.abs(tau) < w.effort_limit).astype(np.float64)  # the clip kills the torque path
+            J[:, :, :DQ] += np.einsum("prj,pj,pjk->prk", J[:, :, 2 * DQ :], inside, dg)
+        e, Je = self._eef_jacobian(y[:, :DQ], y[:, DQ:])
+        return y, J, e, Je
+
+    def _gravity_at(self, q: np.ndarray, condition: np.ndarray) -> np.ndarray:
+        """g(q) [P, 7] of the arm at configurations q: [P, 7]."""
+        w = self.world
+        self._place(q, np.zeros_like(q), condition, w.state_0)
+        return w.gravity_torque()
+
+    def _gravity_jacobian(self, q: np.ndarray, condition: np.ndarray, eps: float = 1e-2) -> np.ndarray:
+        """dg/dq [P, 7, 7] by central differences (g is smooth; a few cheap kinematic passes)."""
+        dg = np.zeros((q.shape[0], DQ, DQ))
+        for j in range(DQ):
+            dq = np.zeros(DQ)
+            dq[j] = eps
+            dg[:, :, j] = (self._gravity_at(q + dq, condition) - self._gravity_at(q - dq, condition)) / (2 * eps)
+        return dg
+
+    # -- finite differences ------------------------------------------------------------------
+
+    def _linearize_fd(self, q, qd, u, condition):
+        w, P, eps = self.world, self.P, self.fd_eps
+        n_in = 2 * DQ + DU
+        z = np.concatenate([q, qd, u], axis=1)  # [P, 21]
+        Z = np.repeat(z[:, None], 1 + n_in, axis=1)  # [P, 1 + 21, 21]
+        Z[:, 1:] += eps * np.eye(n_in)[None]
+        Z = Z.reshape(P * (1 + n_in), n_in)
+        self._place(Z[:, :DQ], Z[:, DQ : 2 * DQ], condition, w.state_0)
+        x1 = w.step(Z[:, 2 * DQ :]).reshape(P, 1 + n_in, DX)
+        base = x1[:, 0]
+        J = (x1[:, 1:] - base[:, None]).transpose(0, 2, 1) / eps  # [P, 32, 21]
+        return base, J
+
+    # -- public ------------------------------------------------------------------------------
+
+    def linearize(self, x: np.ndarray, u: np.ndarray, condition: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Next states ``[P, dX]`` and Jacobians ``[P, dX, dX+dU]`` of the step at ``x: [P, dX], u: [P, dU]``.
+
+        The eef columns of the Jacobian are zero: the eef terms of x are functions of (q, qdot),
+        which carry their whole effect.
+        """
+        if x.shape != (self.P, DX) or u.shape != (self.P, DU):
+            raise DynamicsError(f"linearize expects x [{self.P}, {DX}] and u [{self.P}, {DU}], got {x.shape}, {u.shape}")
+        q, qd = x[:, :DQ], x[:, DQ : 2 * DQ]
+        Fm = np.zeros((self.P, DX, DX + DU))
+        if self.mode == "tape":
+            y, J, e, Je = self._linearize_tape(q, qd, u, condition)
+            x_next = np.concatenate([y, e], axis=1)
+            Fm[:, : 2 * DQ, : 2 * DQ] = J[:, :, : 2 * DQ]
+            Fm[:, : 2 * DQ, DX:] = J[:, :, 2 * DQ :]
+            Fm[:, 2 * DQ :, : 2 * DQ] = Je @ J[:, :, : 2 * DQ]
+            Fm[:, 2 * DQ :, DX:] = Je @ J[:, :, 2 * DQ :]
+        else:
+            x_next, J = self._linearize_fd(q, qd, u, condition)
+            Fm[:, :, : 2 * DQ] = J[:, :, : 2 * DQ]
+            Fm[:, :, DX:] = J[:, :, 2 * DQ :]
+        return x_next, Fm
+
+
+class AnalyticDynamics(Dynamics):
+    """Linearise Newton's step around the samples' mean trajectory; noise from the residuals.
+
+    The mean trajectory is the centre of the Gaussian trajectory distribution the trajectory
+    optimiser works with; linearising each sample instead would cost N times as much.
+    ``dyn_covar`` is the covariance of the samples' one-step residuals under the linear model
+    (shrunk towards its time average) plus ``covar_floor * I``.
+    """
+
+    def __init__(self, cfg: WorldConfig, horizon: int, mode: str = "tape", covar_floor: float = 1e-6, fd_eps: float = 1e-3):
+        self.cfg = cfg
+        self.linearizer = StepLinearizer(cfg, horizon - 1, mode=mode, fd_eps=fd_eps)
+        self.covar_floor = covar_floor
+        self.conditions = np.asarray(cfg.scene.conditions, dtype=np.float64)
+
+    def linearize_mean(self, samples: Samples) -> tuple[np.ndarray, np.ndarray]:
+        """Fm [T, dX, dX+dU] and fv [T, dX] around the mean of ``samples`` (one condition)."""
+        if samples.condition is None:
+            raise DynamicsError("analytic dynamics needs samples.condition (the object placement)")
+        cond = np.unique(samples.condition)
+        if len(cond) != 1:
+            raise DynamicsError(f"fit dynamics per condition: samples span conditions {cond.tolist()}")
+        T = samples.T
+        if T - 1 != self.linearizer.P:
+            raise DynamicsError(f"analytic dynamics was built for T = {self.linearizer.P + 1}, samples have T = {T}")
+        xbar, ubar = samples.x.mean(axis=0), samples.u.mean(axis=0)
+        x_next, F = self.linearizer.linearize(xbar[:-1], ubar[:-1], self.conditions[int(cond[0]) % len(self.conditions)])
+        Fm = np.concatenate([F, F[-1:]], axis=0)
+        xu = np.concatenate([xbar, ubar], axis=1)
+        fv = np.zeros((T, samples.dX))
+        fv[:-1] = x_next - np.einsum("tij,tj->ti", F, xu[:-1])
+        fv[-1] = fv[-2]
+        return Fm, fv
+
+    def fit(self, samples: Samples) -> LinearDynamics:
+        Fm, fv = self.linearize_mean(samples)
+        covar = residual_covariance(Fm, fv, samples, self.covar_floor)
+        return LinearDynamics(Fm, fv, covar).check()
