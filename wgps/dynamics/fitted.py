@@ -173,7 +173,14 @@ class FittedDynamics(Dynamics):
             Phi = Phi * m
             Fm[t], fv[t], covar[t] = gauss_fit_joint_prior(pts, mu0, Phi, m, n0, dX + dU, sig_reg)
         Fm[-1], fv[-1], covar[-1] = Fm[-2], fv[-2], covar[-2]
-        return LinearDynamics(Fm, fv, covar).check()
+        return LinearDynamics(Fm, fv, nearest_psd(covar, self.cfg.regularization)).check()
+
+
+def nearest_psd(covar: np.ndarray, floor: float) -> np.ndarray:
+    """[T, d, d] covariances with eigenvalues clipped at ``floor`` (the Schur complement of a
+    regularised joint covariance can dip slightly below zero)."""
+    w, V = np.linalg.eigh(covar)
+    return np.einsum("tij,tj,tkj->tik", V, np.maximum(w, floor), V)
 
 
 class AnalyticFittedDynamics(Dynamics):

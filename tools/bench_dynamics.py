@@ -1,0 +1,109 @@
+"""Benchmark the dynamics: time of a T-step linearisation per mode, and the Jacobians' errors.
+
+    python tools/bench_dynamics.py [--horizon 100] [--json] [--section.key value ...]
+
+Linearises one sampled trajectory (random torques around gravity compensation, free space) with
+the batched tape (T - 1 worlds, 14 backward passes + 18 kinematic ones), batched one-sided finite
+differences (22 (T - 1) worlds, one forward pass), the unbatched tape (one world per time step,
+timed on a few steps and scaled to T - 1), and times the fitted model on 20 trajectories.
+Errors are normalised max |J - J_central| / max |J_central| against central differences of the
+same step (eps 3e-3), over the q, qdot and u columns, on the steps clear of joint limits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from wgps.config import WorldConfig, load_config, split_cli_overrides  # noqa: E402
+from wgps.errors import cli_main  # noqa: E402
+
+COLS = list(range(14)) + list(range(32, 39))
+
+
+def timed(fn, repeats: int = 2) -> tuple[float, object]:
+    fn()  # warm-up (kernel loads, allocations)
+    best, out = np.inf, None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def err(J: np.ndarray, ref: np.ndarray) -> float:
+    return float(np.abs(J[:, :, COLS] - ref[:, :, COLS]).max() / np.abs(ref[:, :, COLS]).max())
+
+
+@cli_main
+def main(argv: list[str] | None = None) -> int:
+    argv, overrides = split_cli_overrides(sys.argv[1:] if argv is None else argv)
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", default=None)
+    p.add_argument("--horizon", type=int, default=100)
+    p.add_argument("--unbatched-steps", type=int, default=3, help="time steps timed for the unbatched tape")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    from wgps.controller import LinearGaussianController
+    from wgps.dynamics.analytic import StepLinearizer
+    from wgps.dynamics.fitted import FittedDynamics
+    from wgps.sampling import sample
+    from wgps.world import DX, World
+
+    cfg = load_config(WorldConfig, args.config, overrides)
+    T = args.horizon
+    log = sys.stderr if args.json else sys.stdout
+    ctrl = LinearGaussianController(np.zeros((T, 7, DX)), np.zeros((T, 7)), np.tile(4.0 * np.eye(7), (T, 1, 1)))
+    world = World(cfg, num_worlds=20)
+    samples = sample(world, ctrl, np.zeros((20, 3)), np.zeros(20, dtype=int), np.random.default_rng(cfg.seed))
+    x, u, cond = samples.x[0, :-1], samples.u[0, :-1], np.zeros(3)
+    res = {"horizon": T, "substeps": cfg.sim.substeps, "device": cfg.sim.device}
+
+    tape = StepLinearizer(cfg, T - 1, "tape")
+    res["tape_batched_s"], (_, J_tape) = timed(lambda: tape.linearize(x, u, cond))
+    print(f"tape, batched ({T - 1} worlds):        {res['tape_batched_s']:.3f} s", file=log, flush=True)
+    fd = StepLinearizer(cfg, T - 1, "fd", fd_eps=1e-3)
+    res["fd_batched_s"], (_, J_fd) = timed(lambda: fd.linearize(x, u, cond))
+    print(f"fd one-sided, batched ({22 * (T - 1)} worlds): {res['fd_batched_s']:.3f} s", file=log, flush=True)
+    k = args.unbatched_steps
+    single = StepLinearizer(cfg, 1, "tape")
+    t_single, _ = timed(lambda: [single.linearize(x[t : t + 1], u[t : t + 1], cond) for t in range(k)], repeats=1)
+    res["tape_unbatched_s"] = t_single / k * (T - 1)
+    print(f"tape, unbatched (1 world x {T - 1}):     {res['tape_unbatched_s']:.3f} s (timed on {k} steps)", file=log, flush=True)
+    fitted = FittedDynamics()
+    t0 = time.perf_counter()
+    fitted.fit(samples)
+    res["fitted_20_s"] = time.perf_counter() - t0
+    print(f"fitted (GMM prior, 20 trajectories):  {res['fitted_20_s']:.3f} s", file=log, flush=True)
+
+    eps = 3e-3
+    _, Jp = StepLinearizer(cfg, T - 1, "fd", fd_eps=eps).linearize(x, u, cond)
+    _, Jn = StepLinearizer(cfg, T - 1, "fd", fd_eps=-eps).linearize(x, u, cond)
+    Jc = 0.5 * (Jp + Jn)
+    # Central differences are no reference within ~0.05 rad of a joint limit (stiff limit penalty):
+    # compare on the steps clear of the limits, and say how many were not.
+    lim = world.joint_limits
+    clear = np.minimum(x[:, :7] - lim[:, 0], lim[:, 1] - x[:, :7]).min(axis=1) > 0.05
+    res["steps_compared"] = int(clear.sum())
+    res["steps_near_limits"] = int((~clear).sum())
+    res["tape_error"] = err(J_tape[clear], Jc[clear])
+    res["fd_error"] = err(J_fd[clear], Jc[clear])
+    print(
+        f"error vs central differences ({res['steps_compared']} steps clear of joint limits, "
+        f"{res['steps_near_limits']} near them left out): tape {res['tape_error']:.2e}, fd one-sided {res['fd_error']:.2e}",
+        file=log,
+    )
+    if args.json:
+        print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
