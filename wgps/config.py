@@ -15,7 +15,9 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from wgps.cost import CostConfig
 from wgps.errors import WgpsError
+from wgps.trajopt import TrajOptConfig
 
 #: Repository root (holds ``scenes/`` and ``configs/``).
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
@@ -152,6 +154,22 @@ class DynamicsConfig:
 
 
 @dataclass
+class AlgorithmConfig:
+    """The outer loop."""
+
+    mode: str = "trajopt"
+    """"trajopt": linear-Gaussian controllers per condition only (the C-step alone)."""
+    iterations: int = 10
+    """Iterations of sample -> fit dynamics -> C-step."""
+    samples_per_condition: int = 5
+    """Trajectories sampled per condition per iteration (batched as worlds)."""
+    eval_rollouts: int = 5
+    """Rollouts per condition of the final controllers for the closing evaluation."""
+    initial_state_var: float = 1e-6
+    """Floor of the initial-state covariance."""
+
+
+@dataclass
 class WorldConfig:
     """The whole configuration; the world reads seed, scene, sim, gripper, grasp and camera."""
 
@@ -163,6 +181,9 @@ class WorldConfig:
     grasp: GraspConfig = field(default_factory=GraspConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
+    cost: CostConfig = field(default_factory=CostConfig)
+    trajopt: TrajOptConfig = field(default_factory=TrajOptConfig)
+    algorithm: AlgorithmConfig = field(default_factory=AlgorithmConfig)
 
     def validate(self) -> WorldConfig:
         s = self.sim
@@ -184,6 +205,10 @@ class WorldConfig:
             raise ConfigError(f"dynamics.kind = {self.dynamics.kind!r}: expected analytic, fitted or analytic+fitted")
         if self.dynamics.analytic_mode not in ("tape", "fd"):
             raise ConfigError(f"dynamics.analytic_mode = {self.dynamics.analytic_mode!r}: expected tape or fd")
+        if self.algorithm.mode != "trajopt":
+            raise ConfigError(f"algorithm.mode = {self.algorithm.mode!r}: only 'trajopt' is implemented so far")
+        if self.algorithm.iterations < 1 or self.algorithm.samples_per_condition < 2:
+            raise ConfigError("algorithm.iterations must be >= 1 and algorithm.samples_per_condition >= 2")
         if self.camera.width < 8 or self.camera.height < 8:
             raise ConfigError("camera.width and camera.height must be >= 8")
         return self

@@ -1,0 +1,181 @@
+"""Train: ``python -m wgps.train [--config CONFIG] [--dynamics analytic|fitted|analytic+fitted] [--out DIR] [--resume]``.
+
+With ``algorithm.mode = "trajopt"`` (the only mode so far) it improves one linear-Gaussian
+controller per condition with the KL-constrained LQR step, then evaluates the final controllers'
+grasps. The run folder holds ``config.toml`` (the resolved config), ``metrics.csv`` (one row per
+iteration), ``metrics.png``, ``checkpoint.pkl`` (written atomically after every iteration) and
+``result.json``. ``--resume`` continues from the last complete iteration; a folder that holds a run
+of another config is refused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import os
+import pickle
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from wgps.config import PROJECT_ROOT, ConfigError, WorldConfig, load_config, split_cli_overrides, to_dict
+from wgps.errors import WgpsError, cli_main
+
+DEFAULT_CONFIG = "configs/trajopt_cylinder.toml"
+
+
+def _toml(d: dict, prefix: str = "") -> str:
+    """Minimal TOML writer for the config snapshot (scalars, lists, nested tables)."""
+    lines, tables = [], []
+    for k, v in d.items():
+        if isinstance(v, dict):
+            tables.append((k, v))
+        else:
+            lines.append(f"{k} = {json.dumps(v)}")
+    out = "\n".join(lines) + ("\n" if lines else "")
+    for k, v in tables:
+        name = f"{prefix}{k}"
+        out += f"\n[{name}]\n" + _toml(v, prefix=name + ".")
+    return out
+
+
+def code_version() -> str:
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=PROJECT_ROOT, capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=PROJECT_ROOT, capture_output=True, text=True).stdout.strip()
+        return rev + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def plot_metrics(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    it = [r["iteration"] for r in rows]
+    fig, axes = plt.subplots(2, 3, figsize=(12, 6))
+    panels = [
+        ("mean_cost", "mean sample cost"),
+        ("final_eef_distance_m", "final eef distance [m]"),
+        ("grasp_success", "grasp success"),
+        ("kl", "KL of the C-step"),
+        ("step_mult", "step multiplier"),
+        ("t_total", "wall time per iteration [s]"),
+    ]
+    for ax, (key, title) in zip(axes.flat, panels):
+        ax.plot(it, [r[key] for r in rows], "o-")
+        ax.set_title(title)
+        ax.set_xlabel("iteration")
+        ax.grid(True, alpha=0.3)
+    axes[0, 1].axhline(0.01, color="r", ls="--", lw=1)
+    axes[0, 1].set_yscale("log")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def prepare_run(out: Path, cfg_dict: dict, resume: bool) -> dict | None:
+    """Check the run folder; return the checkpoint to resume from (or None)."""
+    out.mkdir(parents=True, exist_ok=True)
+    snapshot = out / "config.json"
+    if snapshot.exists():
+        old = json.loads(snapshot.read_text())
+        if old != cfg_dict:
+            raise WgpsError(f"{out} holds a run of another config: use another --out, or the same config to --resume")
+        if not resume and (out / "checkpoint.pkl").exists():
+            raise WgpsError(f"{out} already holds a run: pass --resume to continue it, or choose another --out")
+    (out / "config.json").write_text(json.dumps(cfg_dict, indent=1))
+    (out / "config.toml").write_text(_toml(cfg_dict))
+    ckpt = out / "checkpoint.pkl"
+    if resume and ckpt.exists():
+        with open(ckpt, "rb") as f:
+            return pickle.load(f)
+    return None
+
+
+@cli_main
+def main(argv: list[str] | None = None) -> int:
+    argv, overrides = split_cli_overrides(sys.argv[1:] if argv is None else argv)
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", default=DEFAULT_CONFIG)
+    p.add_argument("--dynamics", choices=["analytic", "fitted", "analytic+fitted"], default=None)
+    p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--resume", action="store_true")
+    args = p.parse_args(argv)
+    if args.dynamics:
+        overrides.append(f"dynamics.kind={args.dynamics}")
+    cfg = load_config(WorldConfig, args.config, overrides)
+    name = Path(args.config).stem + ("" if cfg.dynamics.kind == "analytic" else "_" + cfg.dynamics.kind.replace("+", "_"))
+    out = args.out or Path("runs") / name
+    cfg_dict = to_dict(cfg)
+    checkpoint = prepare_run(out, cfg_dict, args.resume)
+
+    from tqdm import tqdm
+
+    from wgps.algorithm import TrajOptAlgorithm
+
+    algo = TrajOptAlgorithm(cfg)
+    rows, start = [], 0
+    if checkpoint is not None:
+        algo.load_state_dict(checkpoint["algorithm"])
+        rows, start = checkpoint["rows"], checkpoint["iteration"] + 1
+        print(f"resuming {out} after iteration {checkpoint['iteration']}")
+    fields = None
+    bar = tqdm(range(start, cfg.algorithm.iterations), desc=f"{name} ({cfg.dynamics.kind})", unit="itr", initial=start, total=cfg.algorithm.iterations)
+    for itr in bar:
+        stats = algo.iteration(itr)
+        row = {k: v for k, v in dataclasses.asdict(stats).items() if k != "extra"}
+        rows.append(row)
+        fields = list(row)
+        with open(out / "metrics.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=fields)
+            w.writeheader()
+            w.writerows(rows)
+        plot_metrics(rows, out / "metrics.png")
+        atomic_write_bytes(
+            out / "checkpoint.pkl",
+            pickle.dumps({"iteration": itr, "rows": rows, "algorithm": algo.state_dict(), "code": code_version()}),
+        )
+        bar.set_postfix(cost=f"{stats.mean_cost:.1f}", dist=f"{100 * stats.final_eef_distance_m:.2f}cm", grasp=f"{stats.grasp_success:.0%}")
+
+    t0 = time.perf_counter()
+    final = algo.evaluate()
+    final_mean = algo.evaluate(noise_scale=0.0)
+    result = {
+        "config": args.config,
+        "dynamics": cfg.dynamics.kind,
+        "iterations": cfg.algorithm.iterations,
+        "samples_used": algo.samples_used,
+        "final_rollouts": final,
+        "final_noise_free": final_mean,
+        "train_seconds": float(sum(r["t_total"] for r in rows)),
+        "eval_seconds": time.perf_counter() - t0,
+        "code": code_version(),
+    }
+    (out / "result.json").write_text(json.dumps(result, indent=1))
+    print(
+        f"final controllers ({final['rollouts']} rollouts): eef distance {100 * final['final_eef_distance_m']:.2f} cm, "
+        f"grasp success {final['grasp_success']:.0%}; noise-free: {100 * final_mean['final_eef_distance_m']:.2f} cm, "
+        f"{final_mean['grasp_success']:.0%}. Run folder: {out}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+__all__ = ["main", "ConfigError"]
