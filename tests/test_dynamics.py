@@ -7,7 +7,8 @@ import pytest
 
 from conftest import make_world
 from wgps.dynamics.base import DynamicsError, LinearDynamics
-from wgps.dynamics.fitted import FittedConfig, FittedDynamics
+from wgps.config import DynamicsConfig
+from wgps.dynamics.fitted import FittedDynamics
 from wgps.samples import Samples
 
 T = 6
@@ -54,7 +55,7 @@ def test_fitted_recovers_linear_system():
     x[:, 0] = rng.normal(size=(N, dX))
     for t in range(steps - 1):
         x[:, t + 1] = x[:, t] @ A.T + u[:, t] @ B.T + c + 1e-3 * rng.normal(size=(N, dX))
-    dyn = FittedDynamics(FittedConfig(buffer_trajectories=N)).fit(Samples(x, u))
+    dyn = FittedDynamics(DynamicsConfig(kind="fitted", buffer_trajectories=N)).fit(Samples(x, u))
     assert np.abs(dyn.Fm[:-1, :, :dX] - A).max() < 5e-3
     assert np.abs(dyn.Fm[:-1, :, dX:] - B).max() < 5e-3
     assert np.abs(dyn.fv[:-1] - c).max() < 5e-3

@@ -149,6 +149,10 @@ class DynamicsConfig:
     """Fitted: mixture clusters at most."""
     prior_strength: float = 1.0
     """Fitted: weight of the GMM prior."""
+    regularization: float = 1e-6
+    """Fitted: ridge added to the (x, u) block of the joint covariance."""
+    em_iterations: int = 100
+    """Fitted: EM iterations of the mixture fit."""
     analytic_prior_samples: float = 20.0
     """analytic+fitted: weight of the analytic prior, in pseudo-samples."""
 

@@ -192,7 +192,10 @@ def update(info: TrajInfo, ref: LinearGaussianController, step_mult: float, cfg:
         mu, sigma = forward(ctrl, info)
         kl = kl_divergence(mu, sigma, ctrl, ref)
         con = kl - epsilon
-        best = (ctrl, eta, kl)
+        # Keep the best iterate: the largest KL within the bound, else the smallest violation
+        # (an unstable linear model can make the KL non-monotone in eta).
+        if best is None or (kl <= 1.1 * epsilon and (best[2] > 1.1 * epsilon or kl > best[2])) or (best[2] > 1.1 * epsilon and kl < best[2]):
+            best = (ctrl, eta, kl)
         if abs(con) < 0.1 * epsilon:
             break
         if con < 0:  # eta too large: the constraint is slack

@@ -7,20 +7,12 @@ from wgps.dynamics.base import Dynamics, DynamicsError, LinearDynamics
 
 def make_dynamics(cfg, horizon: int | None = None) -> Dynamics:
     """The dynamics named by ``cfg.dynamics.kind`` for trajectories of ``horizon`` steps."""
-    from wgps.dynamics.fitted import AnalyticFittedDynamics, FittedConfig, FittedDynamics
+    from wgps.dynamics.fitted import AnalyticFittedDynamics, FittedDynamics
 
     d = cfg.dynamics
     T = horizon or cfg.sim.horizon
     if d.kind == "fitted":
-        return FittedDynamics(
-            FittedConfig(
-                buffer_trajectories=d.buffer_trajectories,
-                min_samples_per_cluster=d.min_samples_per_cluster,
-                max_clusters=d.max_clusters,
-                prior_strength=d.prior_strength,
-                seed=cfg.seed,
-            )
-        )
+        return FittedDynamics(d, seed=cfg.seed)
     from wgps.dynamics.analytic import AnalyticDynamics
 
     analytic = AnalyticDynamics(cfg, T, mode=d.analytic_mode, covar_floor=d.covar_floor, fd_eps=d.fd_eps)

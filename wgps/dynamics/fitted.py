@@ -2,39 +2,19 @@
 
 The prior comes from a Gaussian mixture over (x_t, u_t, x_{t+1}) of a buffer of recent sample
 trajectories (GPS's DynamicsLRPrior + DynamicsPriorGMM; defaults as GPS: a buffer of 20
-trajectories, at least 20 points per cluster, at most 50 clusters, prior strength 1).
+trajectories, at least 20 points per cluster, at most 50 clusters, prior strength 1; all in
+:class:`wgps.config.DynamicsConfig`).
 ``AnalyticFittedDynamics`` uses the analytic linearisation as the prior instead and corrects it
 with the samples.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
+from wgps.config import DynamicsConfig
 from wgps.dynamics.base import Dynamics, DynamicsError, LinearDynamics
 from wgps.samples import Samples
-
-
-@dataclass
-class FittedConfig:
-    """Settings of the fitted dynamics (GPS defaults)."""
-
-    buffer_trajectories: int = 20
-    """Recent trajectories kept for the GMM prior."""
-    min_samples_per_cluster: int = 20
-    """Points per mixture component at least."""
-    max_clusters: int = 50
-    """Mixture components at most."""
-    prior_strength: float = 1.0
-    """Weight of the prior, in units of its own sample count."""
-    regularization: float = 1e-6
-    """Ridge added to the (x, u) block of the joint covariance."""
-    em_iterations: int = 100
-    """EM iterations of the mixture fit."""
-    seed: int = 0
-    """Seed of the mixture initialisation."""
 
 
 def _logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
@@ -52,15 +32,13 @@ class GMM:
         self.N = 0
 
     def log_obs(self, data: np.ndarray) -> np.ndarray:
-        """[N, K] log p(x_n, cluster k)."""
-        N, D = data.shape
-        K = self.mu.shape[0]
-        out = np.empty((N, K))
-        for k in range(K):
-            L = np.linalg.cholesky(self.sigma[k])
-            diff = np.linalg.solve(L, (data - self.mu[k]).T)
-            out[:, k] = -0.5 * np.sum(diff**2, axis=0) - np.sum(np.log(np.diag(L))) - 0.5 * D * np.log(2 * np.pi)
-        return out + self.logmass[None]
+        """[N, K] log p(x_n, cluster k), all clusters in one batched solve."""
+        D = data.shape[1]
+        L = np.linalg.cholesky(self.sigma)  # [K, D, D]
+        diff = np.linalg.solve(L, (data[None] - self.mu[:, None]).transpose(0, 2, 1))  # [K, D, N]
+        logdet = np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)  # [K]
+        out = -0.5 * np.sum(diff**2, axis=1) - logdet[:, None] - 0.5 * D * np.log(2 * np.pi)
+        return out.T + self.logmass[None]
 
     def fit(self, data: np.ndarray, K: int, iterations: int) -> None:
         N, D = data.shape
@@ -74,11 +52,10 @@ class GMM:
             w = resp.sum(axis=0) + 1e-12
             self.logmass = np.log(w / N)
             self.mu = (resp.T @ data) / w[:, None]
-            self.sigma = np.empty((K, D, D))
-            for k in range(K):
-                diff = data - self.mu[k]
-                s = (resp[:, k, None] * diff).T @ diff / w[k]
-                self.sigma[k] = 0.5 * (s + s.T) + self.reg * np.eye(D)
+            weighted = resp.T[:, :, None] * data[None]  # [K, N, D]
+            second = np.matmul(weighted.transpose(0, 2, 1), data) / w[:, None, None]
+            s = second - np.einsum("ki,kj->kij", self.mu, self.mu)
+            self.sigma = 0.5 * (s + np.swapaxes(s, 1, 2)) + self.reg * np.eye(D)
             logobs = self.log_obs(data)
             ll = _logsumexp(logobs, axis=1)
             total = ll.sum()
@@ -128,10 +105,10 @@ def _check_samples(samples: Samples, what: str) -> None:
 class FittedDynamics(Dynamics):
     """GPS's linear regression per time step with a GMM prior over a buffer of recent samples."""
 
-    def __init__(self, cfg: FittedConfig | None = None):
-        self.cfg = cfg or FittedConfig()
+    def __init__(self, cfg: DynamicsConfig | None = None, seed: int = 0):
+        self.cfg = cfg or DynamicsConfig(kind="fitted")
         self.buffer: list[Samples] = []
-        self.gmm = GMM(self.cfg.seed, self.cfg.regularization)
+        self.gmm = GMM(seed, self.cfg.regularization)
 
     def update_prior(self, samples: Samples) -> None:
         c = self.cfg

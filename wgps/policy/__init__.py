@@ -1,0 +1,1 @@
+"""The visuomotor policy: networks, vision pre-training."""

@@ -1,0 +1,100 @@
+"""The study's networks (PAPER.md): 3 conv layers x 32 filters -> spatial softmax feature points.
+
+- :class:`VisionNet` (pre-training): image -> feature points -> fully connected -> ELU output
+  predicting the gripper's and the object's 3 points each (18 numbers).
+- :class:`PolicyNet`: image -> feature points (64 = 2 x 32), concatenated with the robot state
+  (q, qdot: 14) and the grasping-posture terms (eef point errors and velocities: 18) -> 2 fully
+  connected layers of 40 units -> 7 joint torques.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+N_FILTERS = 32
+N_FEATURES = 2 * N_FILTERS
+
+
+class SpatialSoftmax(nn.Module):
+    """Expected image coordinates (x, y in [-1, 1]) of each channel's softmax: [B, C, H, W] -> [B, 2C]."""
+
+    def __init__(self, height: int, width: int):
+        super().__init__()
+        ys, xs = torch.meshgrid(torch.linspace(-1.0, 1.0, height), torch.linspace(-1.0, 1.0, width), indexing="ij")
+        self.register_buffer("pos_x", xs.reshape(-1))
+        self.register_buffer("pos_y", ys.reshape(-1))
+        self.temperature = nn.Parameter(torch.ones(1))
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        B, C, H, W = features.shape
+        attention = torch.softmax(features.reshape(B, C, H * W) / self.temperature, dim=-1)
+        x = (attention * self.pos_x).sum(dim=-1)
+        y = (attention * self.pos_y).sum(dim=-1)
+        return torch.stack([x, y], dim=-1).reshape(B, 2 * C)
+
+
+class ConvEncoder(nn.Module):
+    """3 conv layers x 32 filters (the first strided, as in GPS's visuomotor nets) + spatial softmax."""
+
+    def __init__(self, image_size: int = 150):
+        super().__init__()
+        self.conv = nn.Sequential(
+            nn.Conv2d(3, N_FILTERS, kernel_size=7, stride=2),
+            nn.ReLU(),
+            nn.Conv2d(N_FILTERS, N_FILTERS, kernel_size=5),
+            nn.ReLU(),
+            nn.Conv2d(N_FILTERS, N_FILTERS, kernel_size=5),
+        )
+        with torch.no_grad():
+            h = self.conv(torch.zeros(1, 3, image_size, image_size)).shape[-1]
+        self.softmax = SpatialSoftmax(h, h)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        """image: [B, 3, H, W] float in [0, 1] -> feature points [B, 64]."""
+        return self.softmax(self.conv(image))
+
+
+class VisionNet(nn.Module):
+    """Pre-training network: feature points -> FC -> ELU -> 18 (gripper 3 points, object 3 points) [m]."""
+
+    def __init__(self, image_size: int = 150, hidden: int = 64):
+        super().__init__()
+        self.encoder = ConvEncoder(image_size)
+        self.head = nn.Sequential(nn.Linear(N_FEATURES, hidden), nn.ELU(), nn.Linear(hidden, 18), nn.ELU())
+        self.register_buffer("label_mean", torch.zeros(18))
+        self.register_buffer("label_std", torch.ones(18))
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        """Normalised predictions; ``predict`` gives metres."""
+        return self.head(self.encoder(image))
+
+    def predict(self, image: torch.Tensor) -> torch.Tensor:
+        return self.forward(image) * self.label_std + self.label_mean
+
+
+class PolicyNet(nn.Module):
+    """image + robot state (14) + grasping-posture terms (18) -> 2 x 40 FC -> 7 torques [N m]."""
+
+    def __init__(self, image_size: int = 150, state_dim: int = 32, hidden: int = 40, action_dim: int = 7):
+        super().__init__()
+        self.encoder = ConvEncoder(image_size)
+        self.fc = nn.Sequential(
+            nn.Linear(N_FEATURES + state_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, action_dim)
+        )
+        self.register_buffer("obs_mean", torch.zeros(state_dim))
+        self.register_buffer("obs_std", torch.ones(state_dim))
+
+    def forward(self, image: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        features = self.encoder(image)
+        return self.fc(torch.cat([features, (state - self.obs_mean) / self.obs_std], dim=-1))
+
+    def forward_features(self, features: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """The fully connected part on precomputed feature points (conv layers frozen)."""
+        return self.fc(torch.cat([features, (state - self.obs_mean) / self.obs_std], dim=-1))
+
+
+def images_to_tensor(images) -> torch.Tensor:
+    """uint8 [B, H, W, 3] -> float [B, 3, H, W] in [0, 1]."""
+    t = torch.as_tensor(images)
+    return t.permute(0, 3, 1, 2).float() / 255.0

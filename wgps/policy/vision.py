@@ -1,0 +1,197 @@
+"""Vision pre-training: a rendered dataset of the primitives with the arm at random, and the net.
+
+    python -m wgps.policy.vision [--config configs/world.toml] [--images 2000] [--epochs 20]
+                                 [--out runs/vision] [--conv1-init PATH]
+
+The dataset: each image shows one primitive (cylinder, cube, sphere, in turn) at a random
+placement on the table and the arm at a random configuration near its workspace; the label is
+the gripper's 3 points and the object's 3 grasp-posture points in the world [m] (as the state
+encodes them). It is written once as .npz shards under ``<out>/dataset`` and reused.
+
+The study initialised the first conv layer from an ImageNet-trained Inception-v3; no weights can
+be downloaded here, so the layer starts random unless ``--conv1-init`` names a file holding a
+[32, 3, k, k] tensor (a ``torch.save`` of a tensor or of a dict with key ``"weight"``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from wgps.config import WorldConfig, load_config, split_cli_overrides
+from wgps.errors import WgpsError, cli_main
+from wgps.scene.objects import PRIMITIVES
+
+#: Half-ranges [rad] of the random arm configurations around the initial pose.
+ARM_SPREAD = np.array([0.5, 0.35, 0.5, 0.5, 0.6, 0.5, 1.0])
+#: Half-range [m] of the random object placements.
+PLACE_SPREAD = 0.12
+
+
+def gripper_points(world) -> np.ndarray:
+    """[W, 3, 3] the gripper's 3 points in the world [m]."""
+    hands = world.hand_poses() @ np.linalg.inv(world.tool_in_hand)
+    pts = np.c_[world.points_local, np.ones(3)]
+    return np.einsum("wij,kj->wki", hands, pts)[..., :3]
+
+
+def generate_dataset(cfg: WorldConfig, n_images: int, out: Path, batch: int = 50, seed: int = 0, progress: bool = True) -> list[Path]:
+    """Render ``n_images`` labelled images into .npz shards (one per object and batch); returns the shards."""
+    from wgps.world import World
+
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    per_object = [n_images // len(PRIMITIVES) + (i < n_images % len(PRIMITIVES)) for i in range(len(PRIMITIVES))]
+    shards = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_images, desc="rendering dataset", unit="img")
+    for name, count in zip(PRIMITIVES, per_object):
+        if count == 0:
+            continue
+        ocfg = dataclasses.replace(cfg, scene=dataclasses.replace(cfg.scene, object=name))
+        W = min(batch, count)
+        world = World(ocfg, num_worlds=W)
+        lo, hi = world.joint_limits[:, 0] + 0.05, world.joint_limits[:, 1] - 0.05
+        done = 0
+        while done < count:
+            n = min(W, count - done)
+            cond = np.zeros((W, 3))
+            cond[:, :2] = rng.uniform(-PLACE_SPREAD, PLACE_SPREAD, (W, 2))
+            cond[:, 2] = rng.uniform(0.0, np.pi, W)
+            world.reset(cond)
+            q = np.clip(world.initial_q + rng.uniform(-1.0, 1.0, (W, 7)) * ARM_SPREAD, lo, hi)
+            world.set_arm(q)
+            images = world.render()[:n]
+            labels = np.concatenate([gripper_points(world).reshape(W, 9), world.target_points.reshape(W, 9)], axis=1)[:n]
+            path = out / f"{name}_{done:05d}.npz"
+            np.savez_compressed(path, images=images, labels=labels.astype(np.float32))
+            shards.append(path)
+            done += n
+            if bar:
+                bar.update(n)
+    if bar:
+        bar.close()
+    (out / "complete.json").write_text(json.dumps({"images": n_images, "shards": [p.name for p in shards]}))
+    return shards
+
+
+def load_dataset(out: Path) -> tuple[np.ndarray, np.ndarray]:
+    manifest = out / "complete.json"
+    if not manifest.is_file():
+        raise WgpsError(f"no complete dataset in {out}")
+    names = json.loads(manifest.read_text())["shards"]
+    images, labels = [], []
+    for name in names:
+        with np.load(out / name) as z:
+            images.append(z["images"])
+            labels.append(z["labels"])
+    return np.concatenate(images), np.concatenate(labels)
+
+
+def load_conv1(net, path: Path) -> None:
+    import torch
+
+    if not path.is_file():
+        raise WgpsError(f"--conv1-init file not found: {path}")
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise WgpsError(f"cannot read first-layer weights {path}: {exc}") from None
+    weight = obj["weight"] if isinstance(obj, dict) else obj
+    conv1 = net.encoder.conv[0]
+    if tuple(weight.shape) != tuple(conv1.weight.shape):
+        raise WgpsError(f"first-layer weights {path} have shape {tuple(weight.shape)}, expected {tuple(conv1.weight.shape)}")
+    with torch.no_grad():
+        conv1.weight.copy_(weight)
+
+
+def train_vision(images: np.ndarray, labels: np.ndarray, epochs: int, batch_size: int = 64, lr: float = 1e-3, seed: int = 0, conv1_init: Path | None = None, progress: bool = True):
+    """Train :class:`VisionNet` (Adam, MSE on normalised labels); returns (net, metrics with held-out error [cm])."""
+    import torch
+
+    from wgps.policy.networks import VisionNet, images_to_tensor
+
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(images))
+    n_test = max(1, len(images) // 10)
+    test, train = order[:n_test], order[n_test:]
+    net = VisionNet(images.shape[1])
+    if conv1_init is not None:
+        load_conv1(net, conv1_init)
+    y = torch.as_tensor(labels)
+    net.label_mean.copy_(y[train].mean(0))
+    net.label_std.copy_(y[train].std(0) + 1e-3)
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    losses = []
+    epochs_iter = range(epochs)
+    if progress:
+        from tqdm import tqdm
+
+        epochs_iter = tqdm(epochs_iter, desc="vision pre-training", unit="epoch")
+    for _ in epochs_iter:
+        rng.shuffle(train)
+        total = 0.0
+        for i in range(0, len(train), batch_size):
+            idx = train[i : i + batch_size]
+            pred = net(images_to_tensor(images[idx]))
+            loss = torch.mean((pred - (y[idx] - net.label_mean) / net.label_std) ** 2)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(idx)
+        losses.append(total / len(train))
+    with torch.no_grad():
+        pred = torch.cat([net.predict(images_to_tensor(images[test[i : i + 64]])) for i in range(0, len(test), 64)])
+        err = (pred - y[test]).reshape(-1, 6, 3).norm(dim=-1)  # per point [m]
+    metrics = {
+        "train_loss": losses,
+        "test_images": int(n_test),
+        "test_gripper_error_cm": float(100 * err[:, :3].mean()),
+        "test_object_error_cm": float(100 * err[:, 3:].mean()),
+    }
+    return net, metrics
+
+
+@cli_main
+def main(argv: list[str] | None = None) -> int:
+    argv, overrides = split_cli_overrides(sys.argv[1:] if argv is None else argv)
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", default="configs/world.toml")
+    p.add_argument("--images", type=int, default=2000)
+    p.add_argument("--epochs", type=int, default=20)
+    p.add_argument("--out", type=Path, default=Path("runs/vision"))
+    p.add_argument("--conv1-init", type=Path, default=None)
+    args = p.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(2)
+    cfg = load_config(WorldConfig, args.config, overrides)
+    data_dir = args.out / "dataset"
+    t0 = time.perf_counter()
+    if not (data_dir / "complete.json").is_file():
+        generate_dataset(cfg, args.images, data_dir, seed=cfg.seed)
+    images, labels = load_dataset(data_dir)
+    t1 = time.perf_counter()
+    net, metrics = train_vision(images, labels, args.epochs, seed=cfg.seed, conv1_init=args.conv1_init)
+    metrics.update(dataset_seconds=t1 - t0, train_seconds=time.perf_counter() - t1, images=int(len(images)))
+    torch.save(net.state_dict(), args.out / "vision.pt")
+    (args.out / "vision_metrics.json").write_text(json.dumps(metrics, indent=1))
+    print(
+        f"vision net: held-out error gripper {metrics['test_gripper_error_cm']:.2f} cm, object {metrics['test_object_error_cm']:.2f} cm "
+        f"({len(images)} images; dataset {metrics['dataset_seconds']:.0f} s, training {metrics['train_seconds']:.0f} s); wrote {args.out}/vision.pt"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
