@@ -40,3 +40,23 @@ def test_bad_config_key_is_one_line(tmp_path):
     r = run("--out", str(tmp_path / "x"), "--trajopt.kl_stepp", "0.1")
     assert r.returncode == 2
     assert "unknown config key trajopt.'kl_stepp' (did you mean 'kl_step'?)" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_resume_continues_where_it_stopped(tmp_path):
+    """Two iterations in one go equal one iteration, then a resumed second (same seed)."""
+    import csv
+
+    two = TINY[:]
+    two[two.index("--algorithm.iterations") + 1] = "2"
+    full, split = tmp_path / "full", tmp_path / "split"
+    assert run("--out", str(full), *two).returncode == 0
+    first = run("--out", str(split), *two, "--stop-after", "1")  # as if killed after iteration 0
+    assert first.returncode == 0, first.stderr[-2000:]
+    resumed = run("--out", str(split), *two, "--resume")
+    assert resumed.returncode == 0 and "resuming" in resumed.stdout
+
+    def rows(path):
+        with open(path / "metrics.csv") as f:
+            return [(r["mean_cost"], r["final_eef_distance_m"], r["kl"]) for r in csv.DictReader(f)]
+
+    assert rows(full) == rows(split)

@@ -158,6 +158,10 @@ class TrajOptAlgorithm:
             "samples_used": self.samples_used,
             "rng": self.rng.bit_generator.state,
             "prev": self.prev,
+            # Fitted dynamics keep a sample buffer and a mixture seed: part of the state to resume exactly.
+            "dynamics": [
+                (d.buffer, d.gmm.rng.bit_generator.state) if hasattr(d, "buffer") else None for d in self.dynamics
+            ],
         }
 
     def load_state_dict(self, s: dict) -> None:
@@ -167,6 +171,9 @@ class TrajOptAlgorithm:
         self.samples_used = s["samples_used"]
         self.rng.bit_generator.state = s["rng"]
         self.prev = s["prev"]
+        for d, saved in zip(self.dynamics, s.get("dynamics", [None] * self.M)):
+            if saved is not None:
+                d.buffer, d.gmm.rng.bit_generator.state = list(saved[0]), saved[1]
 
 
 __all__ = ["TrajOptAlgorithm", "IterationStats", "DQ"]

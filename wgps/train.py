@@ -115,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dynamics", choices=["analytic", "fitted", "analytic+fitted"], default=None)
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--resume", action="store_true")
+    p.add_argument("--stop-after", type=int, default=None, help=argparse.SUPPRESS)  # tests: simulate a kill after N iterations
     args = p.parse_args(argv)
     if args.dynamics:
         overrides.append(f"dynamics.kind={args.dynamics}")
@@ -151,6 +152,9 @@ def main(argv: list[str] | None = None) -> int:
             pickle.dumps({"iteration": itr, "rows": rows, "algorithm": algo.state_dict(), "code": code_version()}),
         )
         bar.set_postfix(cost=f"{stats.mean_cost:.1f}", dist=f"{100 * stats.final_eef_distance_m:.2f}cm", grasp=f"{stats.grasp_success:.0%}")
+        if args.stop_after is not None and itr + 1 >= args.stop_after:
+            print(f"stopped after iteration {itr} (--stop-after)")
+            return 0
 
     t0 = time.perf_counter()
     final = algo.evaluate()
