@@ -8,6 +8,7 @@ import warp as wp
 import newton
 import newton.ik as ik
 from wgps.errors import WgpsError
+from wgps.transforms import matrix_from_quat, quat_from_matrix, to_wp_transform
 
 
 def solve_tool_ik(world, tool_poses: np.ndarray, q_init: np.ndarray | None = None, iterations: int = 60) -> np.ndarray:
@@ -16,12 +17,10 @@ def solve_tool_ik(world, tool_poses: np.ndarray, q_init: np.ndarray | None = Non
     Runs on a robot-only copy of ``world``'s arm (no objects, no contacts), one IK problem per pose.
     Raises :class:`WgpsError` if a pose stays more than 5 mm / 3 degrees off.
     """
-    from wgps.world import _quat_from_matrix, _transform
-
     n = len(tool_poses)
     b = newton.ModelBuilder()
     mount = world.task.robot_base @ world.robot.mount_in_base
-    b.add_urdf(world.robot.urdf_xml, xform=_transform(mount), floating=False, collapse_fixed_joints=True)
+    b.add_urdf(world.robot.urdf_xml, xform=to_wp_transform(mount), floating=False, collapse_fixed_joints=True)
     model = b.finalize(device=world.device)
     names = [label.split("/")[-1] for label in b.body_label]
     hand = names.index("right_wrist")
@@ -32,7 +31,7 @@ def solve_tool_ik(world, tool_poses: np.ndarray, q_init: np.ndarray | None = Non
     hand_poses = tool_poses @ np.linalg.inv(world.tool_in_hand)
     tool_offset = wp.vec3(*world.tool_in_hand[:3, 3].astype(np.float32))
     positions = (tool_poses[:, :3, 3]).astype(np.float32)
-    rotations = np.stack([_quat_from_matrix(m[:3, :3]) for m in hand_poses]).astype(np.float32)
+    rotations = np.stack([quat_from_matrix(m[:3, :3]) for m in hand_poses]).astype(np.float32)
     objectives = [
         ik.IKObjectivePosition(link_index=hand, link_offset=tool_offset, target_positions=wp.array(positions, dtype=wp.vec3, device=world.device)),
         ik.IKObjectiveRotation(
@@ -53,9 +52,7 @@ def solve_tool_ik(world, tool_poses: np.ndarray, q_init: np.ndarray | None = Non
         newton.eval_fk(model, model.joint_q, model.joint_qd, state)
         x = state.body_q.numpy()[hand].astype(np.float64)
         m = np.eye(4)
-        from wgps.world import _matrix_from_quat
-
-        m[:3, :3] = _matrix_from_quat(x[3:])
+        m[:3, :3] = matrix_from_quat(x[3:])
         m[:3, 3] = x[:3]
         reached = m @ world.tool_in_hand
         pos_err = np.linalg.norm(reached[:3, 3] - tool_poses[i][:3, 3])

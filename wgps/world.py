@@ -24,6 +24,7 @@ from wgps.errors import SimulationError, WgpsError
 from wgps.grasp.planner import GraspPosture, plan_grasp
 from wgps.scene.robot import ARM_JOINTS, FINGER_JOINTS, HAND_BODY, GripperGeometry, build_right_arm_urdf, find_package_urdf
 from wgps.scene.stage import OBJECT_PRIM, TaskScene, load_task
+from wgps.transforms import matrix_from_quat, quat_from_matrix, to_wp_transform
 
 DQ = 7  # arm joints
 DX = 32  # state dimension
@@ -85,40 +86,6 @@ class GraspOutcome:
     """[W] distance from the object's centre to the grasp centre at the end [m]."""
     slip: np.ndarray
     """[W] displacement of the object in the gripper frame from closed to the end [m]."""
-
-
-def _quat_from_matrix(m: np.ndarray) -> np.ndarray:
-    """Rotation matrix [3, 3] -> quaternion (x, y, z, w)."""
-    tr = np.trace(m)
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
-    else:
-        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
-    q = np.asarray(q)
-    return q / np.linalg.norm(q)
-
-
-def _matrix_from_quat(q: np.ndarray) -> np.ndarray:
-    x, y, z, w = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def _transform(m: np.ndarray) -> wp.transform:
-    return wp.transform(wp.vec3(*m[:3, 3]), wp.quat(*_quat_from_matrix(m[:3, :3])))
 
 
 class World:
@@ -185,7 +152,7 @@ class World:
         mount = task.robot_base @ self.robot.mount_in_base
         b.add_urdf(
             self.robot.urdf_xml,
-            xform=_transform(mount),
+            xform=to_wp_transform(mount),
             floating=False,
             collapse_fixed_joints=True,
             enable_self_collisions=False,
@@ -275,8 +242,7 @@ class World:
         self.model.shape_material_kf.fill_(self.cfg.sim.episode_contact_kf)
 
     def _set_targets(self, arm_q: np.ndarray | None, finger_q: float):
-        tq = self.control.joint_target_q.numpy() if self.control.joint_target_q is not None else None
-        tq = self.model.joint_target_q.numpy() if tq is None else tq
+        tq = self.control.joint_target_q.numpy()
         if arm_q is not None:
             tq[self.arm_coords] = arm_q
         tq[self.finger_coords] = finger_q
@@ -321,7 +287,7 @@ class World:
         for w in range(W):
             pose = self.object_pose(conditions[w])
             q[self.object_coords[w] : self.object_coords[w] + 3] = pose[:3, 3]
-            q[self.object_coords[w] + 3 : self.object_coords[w] + 7] = _quat_from_matrix(pose[:3, :3])
+            q[self.object_coords[w] + 3 : self.object_coords[w] + 7] = quat_from_matrix(pose[:3, :3])
             believed = pose.copy()
             if object_pose_error is not None:
                 believed[:3, 3] += object_pose_error[w]
@@ -427,7 +393,7 @@ class World:
         out = np.zeros((self.num_worlds, 4, 4))
         for w in range(self.num_worlds):
             m = np.eye(4)
-            m[:3, :3] = _matrix_from_quat(bq[w, 3:])
+            m[:3, :3] = matrix_from_quat(bq[w, 3:])
             m[:3, 3] = bq[w, :3]
             out[w] = m @ self.tool_in_hand
         return out
@@ -500,7 +466,7 @@ class World:
         centre = self.task.object_mesh.bounds.mean(axis=0)
         out = np.zeros((self.num_worlds, 3))
         for w in range(self.num_worlds):
-            r = _matrix_from_quat(obj[w, 3:])
+            r = matrix_from_quat(obj[w, 3:])
             c = obj[w, :3] + r @ centre
             out[w] = (np.linalg.inv(tools[w]) @ np.r_[c, 1.0])[:3]
         return out
@@ -508,7 +474,7 @@ class World:
     def _object_bottom(self) -> np.ndarray:
         obj = self.object_poses()
         hull = self.task.object_mesh.convex_hull.vertices
-        return np.array([(hull @ _matrix_from_quat(o[3:]).T + o[:3])[:, 2].min() for o in obj])
+        return np.array([(hull @ matrix_from_quat(o[3:]).T + o[:3])[:, 2].min() for o in obj])
 
     # -- rendering ---------------------------------------------------------------------------
 
@@ -525,7 +491,7 @@ class World:
             sensor.create_default_light(enable_shadows=cc.shadows, direction=light)
             sensor.default_render_config.enable_shadows = cc.shadows
             rays = SensorCamera.compute_camera_rays_pinhole(cc.width, cc.height, camera_fov=cam.vertical_fov, device=self.device)
-            pose = _transform(cam.camera_to_world)
+            pose = to_wp_transform(cam.camera_to_world)
             transforms = wp.array([pose] * self.num_worlds, dtype=wp.transformf, device=self.device)
             image = sensor.allocate_image_color(self.num_worlds, cc.width, cc.height)
             self._camera = (sensor, rays, transforms, image)
