@@ -215,7 +215,10 @@ class StepLinearizer:
         Z[:, 1:] += eps * np.eye(n_in)[None]
         Z = Z.reshape(P * (1 + n_in), n_in)
         self._place(Z[:, :DQ], Z[:, DQ : 2 * DQ], condition, w.state_0)
-        x1 = w.step(Z[:, 2 * DQ :]).reshape(P, 1 + n_in, DX)
+        # Contacts detected once per control step, as on the tape (collision is ~40% of a substep).
+        w._actuate(Z[:, 2 * DQ :])
+        w._physics(self.substeps, collide_every=self.substeps)
+        x1 = w.state().reshape(P, 1 + n_in, DX)
         base = x1[:, 0]
         J = (x1[:, 1:] - base[:, None]).transpose(0, 2, 1) / eps  # [P, 32, 21]
         return base, J
