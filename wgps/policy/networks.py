@@ -66,7 +66,7 @@ class VisionNet(nn.Module):
         self.register_buffer("label_std", torch.ones(18))
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
-        """Normalised predictions; ``predict`` gives metres."""
+        """Predictions scaled by (label_mean, label_std) into (0, 1); ``predict`` gives metres."""
         return self.head(self.encoder(image))
 
     def predict(self, image: torch.Tensor) -> torch.Tensor:

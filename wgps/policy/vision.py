@@ -129,8 +129,11 @@ def train_vision(images: np.ndarray, labels: np.ndarray, epochs: int, batch_size
     if conv1_init is not None:
         load_conv1(net, conv1_init)
     y = torch.as_tensor(labels)
-    net.label_mean.copy_(y[train].mean(0))
-    net.label_std.copy_(y[train].std(0) + 1e-3)
+    # The ELU output cannot go below -1: scale labels into (0, 1) rather than to zero mean, unit variance.
+    lo, hi = y[train].min(0).values, y[train].max(0).values
+    span = (hi - lo) + 1e-3
+    net.label_mean.copy_(lo - 0.1 * span)
+    net.label_std.copy_(1.2 * span)
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     losses = []
     epochs_iter = range(epochs)
