@@ -113,3 +113,15 @@ def test_bad_torques_and_nan(cylinder_world):
         w.step(np.zeros((1, 7)))
     w.reset()
     assert np.isfinite(w.state()).all()
+
+
+@pytest.mark.parametrize("name", ["cylinder", "cube", "sphere", "duck", "nut", "mechanical_part"])
+def test_objects_rest_on_the_table(name):
+    """At the episode's substeps and friction, an untouched object stays put (no contact chatter)."""
+    w = make_world(1, f"scene.object={name}")
+    p0 = w.object_poses()[0]
+    for _ in range(40):
+        w.step(np.zeros((1, 7)))
+    p1 = w.object_poses()[0]
+    assert np.linalg.norm(p1[:3] - p0[:3]) < 3e-3
+    assert abs(p1[3:] @ p0[3:]) > np.cos(np.radians(5.0) / 2)  # turned by less than 5 degrees

@@ -342,9 +342,12 @@ def make_mechanical_part(out: Path) -> None:
     bottom_centre(mesh)
     if not 0.02 <= mesh.extents[2] <= 0.07:
         raise SetupError(f"scaled part height {mesh.extents[2]:.3f} m is outside 0.02-0.07 m")
-    # PLA at this size would weigh ~20 g; 0.05 kg is the lower end of the benchmark range.
+    # Printed PLA at this size would weigh ~20 g. The mass is a solver compromise under Featherstone:
+    # at 0.05 kg the convex hull's multi-point table contact chatters at the episode's 16 substeps
+    # (the part tumbled within 2.5 s); at 0.07 kg and above it slips out of the 10 N grasp in one of
+    # the test placements. 0.06 kg passes both, with little margin (see the session notes).
     stage, obj = new_object_stage(
-        f"Light orange 3D-printed SO-100 robot part ({source.stem}), scaled to ~6 cm, stable pose.", 0.05
+        f"Light orange 3D-printed SO-100 robot part ({source.stem}), scaled to ~6 cm, stable pose.", 0.06
     )
     obj.SetCustomDataByKey("wgps:source", f"example-robot-data so_arm_description/meshes/so100/{source.name}")
     obj.SetCustomDataByKey("wgps:license", SO100_LICENSE)
