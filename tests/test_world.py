@@ -51,7 +51,7 @@ def test_gravity_compensation_holds_and_gravity_pulls():
         x = held.step(np.zeros((1, 7)))
     assert np.abs(x[0, :7] - held.initial_q).max() < 2e-3
     free = make_world(1, "sim.gravity_compensation=false")
-    x0 = free.reset()
+    free.reset()
     z0 = free.hand_poses()[0, 2, 3]
     for _ in range(10):
         x = free.step(np.zeros((1, 7)))

@@ -28,7 +28,7 @@ import manifold3d
 import numpy as np
 import shapely.geometry
 import trimesh
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
+from pxr import Gf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = REPO_ROOT / "scenes" / "objects"

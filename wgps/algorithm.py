@@ -7,7 +7,7 @@ sample then runs the grasp routine, whose outcome enters the sample cost at the 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -17,7 +17,7 @@ from wgps.dynamics import make_dynamics
 from wgps.samples import Samples
 from wgps.sampling import sample
 from wgps.trajopt import TrajInfo, estimate_cost, init_controller, new_step_multiplier, update
-from wgps.world import DQ, DX, World
+from wgps.world import DX, World
 
 
 class StackedController:
@@ -52,7 +52,6 @@ class IterationStats:
     t_trajopt: float
     t_total: float
     samples_used: int
-    extra: dict = field(default_factory=dict)
 
 
 def final_eef_distance(x: np.ndarray) -> np.ndarray:
@@ -174,6 +173,3 @@ class TrajOptAlgorithm:
         for d, saved in zip(self.dynamics, s.get("dynamics", [None] * self.M)):
             if saved is not None:
                 d.buffer, d.gmm.rng.bit_generator.state = list(saved[0]), saved[1]
-
-
-__all__ = ["TrajOptAlgorithm", "IterationStats", "DQ"]

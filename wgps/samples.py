@@ -53,11 +53,3 @@ class Samples:
         """The samples at ``index`` (array of sample indices or a slice)."""
         pick = lambda a: None if a is None else a[index]  # noqa: E731
         return Samples(self.x[index], self.u[index], pick(self.obs_image), pick(self.grasp_success), pick(self.condition))
-
-    @staticmethod
-    def concatenate(parts: list[Samples]) -> Samples:
-        def cat(name):
-            arrays = [getattr(p, name) for p in parts]
-            return None if any(a is None for a in arrays) else np.concatenate(arrays)
-
-        return Samples(cat("x"), cat("u"), cat("obs_image"), cat("grasp_success"), cat("condition"))

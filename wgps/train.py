@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from wgps.config import PROJECT_ROOT, ConfigError, WorldConfig, load_config, split_cli_overrides, to_dict
+from wgps.config import PROJECT_ROOT, WorldConfig, load_config, split_cli_overrides, to_dict
 from wgps.errors import WgpsError, cli_main
 
 DEFAULT_CONFIG = "configs/trajopt_cylinder.toml"
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     bar = tqdm(range(start, cfg.algorithm.iterations), desc=f"{name} ({cfg.dynamics.kind})", unit="itr", initial=start, total=cfg.algorithm.iterations)
     for itr in bar:
         stats = algo.iteration(itr)
-        row = {k: v for k, v in dataclasses.asdict(stats).items() if k != "extra"}
+        row = dataclasses.asdict(stats)
         rows.append(row)
         fields = list(row)
         with open(out / "metrics.csv", "w", newline="") as f:
@@ -181,5 +181,3 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
-
-__all__ = ["main", "ConfigError"]

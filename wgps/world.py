@@ -109,7 +109,6 @@ class World:
         self.task = task or load_task(cfg.scene)
         self.gripper = GripperGeometry(pad_tilt=math.radians(cfg.gripper.pad_tilt_deg))
         self.dt = 1.0 / cfg.sim.control_hz
-        self.horizon = cfg.sim.horizon
 
         single, info = self._build_single_world()
         builder = newton.ModelBuilder()
@@ -182,7 +181,7 @@ class World:
             raise WgpsError(f"{OBJECT_PRIM} was not loaded as a rigid body")
         obj_joint = [j for j in range(single.joint_count) if single.joint_child[j] == obj_body][0]
         W = self.num_worlds
-        nq, nqd, nb, nj = single.joint_coord_count, single.joint_dof_count, single.body_count, single.joint_count
+        nq, nqd, nb = single.joint_coord_count, single.joint_dof_count, single.body_count
         qd_start = single.joint_qd_start
         q_start = single.joint_q_start
         self._nq, self._nqd = nq, nqd

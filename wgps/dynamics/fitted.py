@@ -137,7 +137,7 @@ class FittedDynamics(Dynamics):
     def fit(self, samples: Samples) -> LinearDynamics:
         _check_samples(samples, "fitted dynamics")
         self.update_prior(samples)
-        N, T, dX, dU = samples.N, samples.T, samples.dX, samples.dU
+        T, dX, dU = samples.T, samples.dX, samples.dU
         Fm = np.zeros((T, dX, dX + dU))
         fv = np.zeros((T, dX))
         covar = np.zeros((T, dX, dX))

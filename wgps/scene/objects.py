@@ -11,7 +11,6 @@ from wgps.errors import WgpsError
 
 OBJECTS_DIR = PROJECT_ROOT / "scenes" / "objects"
 PRIMITIVES = ("cylinder", "cube", "sphere")
-NOVEL = ("duck", "nut", "mechanical_part")
 MESH_SUFFIXES = (".stl", ".obj", ".ply", ".off", ".glb", ".gltf")
 USD_SUFFIXES = (".usd", ".usda", ".usdc")
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from wgps.config import PROJECT_ROOT, SceneConfig, resolve_path
+from wgps.config import SceneConfig, resolve_path
 from wgps.errors import WgpsError
 from wgps.scene import objects
 
@@ -284,7 +284,3 @@ def validate_stage(stage, path: Path | str = "") -> list[str]:
             if m is not None and m < 0:
                 problems.append(f"{prim.GetPath()} has negative mass {m}")
     return problems
-
-
-def default_stage_path() -> Path:
-    return PROJECT_ROOT / "scenes" / "task.usda"
