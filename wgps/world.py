@@ -292,8 +292,7 @@ class World:
                 believed[:3, 3] += object_pose_error[w]
             g = plan_grasp(self.task.object_mesh, believed, self.task.table_top_z, self.gripper)
             self.grasps.append(g)
-            hand_at_grasp = g.tool_pose @ np.linalg.inv(self.tool_in_hand)
-            targets[w] = (hand_at_grasp @ np.c_[self.points_local, np.ones(N_POINTS)].T).T[:, :3]
+            targets[w] = self.points_at(g.tool_pose[None])[0]
         self.target_points = targets
         self._targets.assign(targets.astype(np.float32))
         self.model.joint_q.assign(q)
@@ -396,6 +395,11 @@ class World:
             m[:3, 3] = bq[w, :3]
             out[w] = m @ self.tool_in_hand
         return out
+
+    def points_at(self, tool_poses: np.ndarray) -> np.ndarray:
+        """[N, 3, 3] the 3 gripper points in the world for tool frames ``tool_poses: [N, 4, 4]``."""
+        hands = tool_poses @ np.linalg.inv(self.tool_in_hand)
+        return np.einsum("nij,kj->nki", hands, np.c_[self.points_local, np.ones(N_POINTS)])[..., :3]
 
     def mass_matrix(self) -> np.ndarray:
         """[W, 7, 7] joint-space mass matrix of the arm (armature included) [kg m^2]."""

@@ -184,7 +184,7 @@ class StepLinearizer:
         if w.cfg.sim.gravity_compensation:
             # x' = f(x, u + g(q)): d x'/dq += (d x'/du) (dg/dq) while |u + g| is inside the effort limit.
             dg = self._gravity_jacobian(q, condition)
-            tau = u + self._gravity_at(q, condition)
+            tau = u + self.gravity.numpy()[w.arm_dofs]  # g(q), evaluated for the forward pass
             inside = (np.abs(tau) < w.effort_limit).astype(np.float64)  # the clip kills the torque path
             J[:, :, :DQ] += np.einsum("prj,pj,pjk->prk", J[:, :, 2 * DQ :], inside, dg)
         e, Je = self._eef_jacobian(y[:, :DQ], y[:, DQ:])

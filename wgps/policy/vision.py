@@ -34,13 +34,6 @@ ARM_SPREAD = np.array([0.5, 0.35, 0.5, 0.5, 0.6, 0.5, 1.0])
 PLACE_SPREAD = 0.12
 
 
-def gripper_points(world) -> np.ndarray:
-    """[W, 3, 3] the gripper's 3 points in the world [m]."""
-    hands = world.hand_poses() @ np.linalg.inv(world.tool_in_hand)
-    pts = np.c_[world.points_local, np.ones(3)]
-    return np.einsum("wij,kj->wki", hands, pts)[..., :3]
-
-
 def generate_dataset(cfg: WorldConfig, n_images: int, out: Path, batch: int = 50, seed: int = 0, progress: bool = True) -> list[Path]:
     """Render ``n_images`` labelled images into .npz shards (one per object and batch); returns the shards."""
     from wgps.world import World
@@ -71,7 +64,7 @@ def generate_dataset(cfg: WorldConfig, n_images: int, out: Path, batch: int = 50
             q = np.clip(world.initial_q + rng.uniform(-1.0, 1.0, (W, 7)) * ARM_SPREAD, lo, hi)
             world.set_arm(q)
             images = world.render()[:n]
-            labels = np.concatenate([gripper_points(world).reshape(W, 9), world.target_points.reshape(W, 9)], axis=1)[:n]
+            labels = np.concatenate([world.points_at(world.hand_poses()).reshape(W, 9), world.target_points.reshape(W, 9)], axis=1)[:n]
             path = out / f"{name}_{done:05d}.npz"
             np.savez_compressed(path, images=images, labels=labels.astype(np.float32))
             shards.append(path)
