@@ -175,9 +175,16 @@ def backward(info: TrajInfo, ref: LinearGaussianController, eta: float, cfg: Tra
         if not failed:
             return LinearGaussianController(K, k, 0.5 * (pol_covar + np.swapaxes(pol_covar, 1, 2))), eta
         # Q_uu not positive definite: more weight on the (convex) KL term.
-        eta = max(eta * 2.0, eta + 1.0) if eta < 1.0 else eta * 2.0
+        eta = eta + 1.0 if eta < 1.0 else 2.0 * eta
         if eta > cfg.max_eta:
             raise TrajOptError(f"LQR backward pass: Q_uu is not positive definite even at eta = {cfg.max_eta:g}")
+
+
+def _preferred(kl: float, best_kl: float, bound: float) -> bool:
+    """Whether a step with KL ``kl`` beats one with ``best_kl`` under the bound."""
+    if (kl <= bound) != (best_kl <= bound):
+        return kl <= bound
+    return kl > best_kl if kl <= bound else kl < best_kl
 
 
 def update(info: TrajInfo, ref: LinearGaussianController, step_mult: float, cfg: TrajOptConfig, eta: float = 1.0):
@@ -194,7 +201,7 @@ def update(info: TrajInfo, ref: LinearGaussianController, step_mult: float, cfg:
         con = kl - epsilon
         # Keep the best iterate: the largest KL within the bound, else the smallest violation
         # (an unstable linear model can make the KL non-monotone in eta).
-        if best is None or (kl <= 1.1 * epsilon and (best[2] > 1.1 * epsilon or kl > best[2])) or (best[2] > 1.1 * epsilon and kl < best[2]):
+        if best is None or _preferred(kl, best[2], 1.1 * epsilon):
             best = (ctrl, eta, kl)
         if abs(con) < 0.1 * epsilon:
             break
