@@ -50,5 +50,21 @@ def test_cli_overrides():
 def test_shipped_configs_load():
     from wgps.config import PROJECT_ROOT
 
-    for path in sorted((PROJECT_ROOT / "configs").glob("world*.toml")):
+    paths = sorted((PROJECT_ROOT / "configs").glob("*.toml"))
+    assert len(paths) >= 9
+    for path in paths:
         load_config(WorldConfig, path)
+    pair = load_config(WorldConfig, PROJECT_ROOT / "configs/mdgps_cylinder_cube.toml")
+    assert pair.algorithm.objects == ["cylinder", "cube"] and pair.algorithm.mode == "mdgps" and pair.algorithm.iterations == 18
+
+
+def test_base_config_and_list_overrides(tmp_path):
+    (tmp_path / "a.toml").write_text('[sim]\nsubsteps = 8\nhorizon = 50\n')
+    (tmp_path / "b.toml").write_text('base = "a.toml"\n[sim]\nhorizon = 20\n')
+    cfg = load_config(WorldConfig, tmp_path / "b.toml", ["algorithm.objects=cube, sphere"])
+    assert (cfg.sim.substeps, cfg.sim.horizon) == (8, 20) and cfg.algorithm.objects == ["cube", "sphere"]
+    (tmp_path / "a.toml").write_text('base = "b.toml"\n')
+    with pytest.raises(ConfigError, match="cycle"):
+        load_config(WorldConfig, tmp_path / "b.toml")
+    with pytest.raises(ConfigError, match="sample_on"):
+        load_config(WorldConfig, None, ["algorithm.sample_on=nobody"])

@@ -42,3 +42,25 @@ def test_object_too_large_for_gripper():
     big = trimesh.creation.box(extents=(0.2, 0.2, 0.05))
     with pytest.raises(GraspError, match="too large for the gripper"):
         plan_grasp(big, np.eye(4), 0.0, GripperGeometry())
+
+
+def test_primitive_fit_recovers_known_primitives():
+    import trimesh
+
+    from wgps.grasp.primitives import fit_primitives
+
+    lying = trimesh.creation.cylinder(radius=0.03, height=0.07, sections=64)
+    lying.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))  # axis along x
+    best = fit_primitives(lying)[0]
+    assert best.kind == "cylinder" and best.error < 0.002
+    assert best.size["radius"] == pytest.approx(0.03, abs=1e-3) and best.size["height"] == pytest.approx(0.07, abs=1e-3)
+    assert abs(best.pose[:3, 2] @ [1.0, 0.0, 0.0]) == pytest.approx(1.0, abs=1e-3)
+    box = fit_primitives(trimesh.creation.box(extents=(0.03, 0.05, 0.04)))[0]
+    assert box.kind == "box" and sorted(box.size["extents"]) == pytest.approx([0.03, 0.04, 0.05], abs=1e-4)
+    ball = fit_primitives(trimesh.creation.icosphere(subdivisions=3, radius=0.02))[0]
+    assert ball.kind == "sphere" and ball.size["radius"] == pytest.approx(0.02, abs=5e-4)
+    # A lying cylinder is grasped across its axis, from above.
+    lying.apply_translation([0, 0, 0.03])
+    g = plan_grasp(lying, np.eye(4), 0.0, GripperGeometry())
+    assert g.primitive.kind == "cylinder" and abs(g.tool_pose[:3, 1] @ [1.0, 0.0, 0.0]) < 1e-3
+    assert g.width == pytest.approx(0.06, abs=1e-3)

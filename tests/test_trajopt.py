@@ -75,6 +75,10 @@ def test_cost_derivatives_match_finite_differences():
         lp, lm = cost.eval(x, u + d), cost.eval(x, u - d)
         assert np.allclose((lp.l - lm.l) / (2 * eps), ex.lu[..., j], rtol=1e-5, atol=1e-6)
         assert np.allclose((lp.lu - lm.lu) / (2 * eps), ex.luu[..., j], rtol=1e-5, atol=1e-5)
+    # Gauss-Newton: same gradient, the exact Hessian less the log term's rank-one negative part: PSD.
+    gn = cost.eval(x, u, gauss_newton=True)
+    assert np.allclose(gn.lx, ex.lx)
+    assert np.linalg.eigvalsh(gn.lxx).min() >= 0.0 > np.linalg.eigvalsh(ex.lxx).min()
     # The absolute-coordinate quadratic reproduces the cost at the samples' own (x, u).
     Cm, cv, cc, l = cost.quadratic(x[:1], u[:1])
     xu = np.concatenate([x[0], u[0]], axis=1)

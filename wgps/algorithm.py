@@ -60,6 +60,16 @@ def final_eef_distance(x: np.ndarray) -> np.ndarray:
     return np.linalg.norm(e, axis=-1).mean(axis=-1)
 
 
+def condition_info(S: Samples, dynamics, cost: GraspCost, initial_state_var: float) -> tuple[TrajInfo, np.ndarray, float]:
+    """What the C-step needs from one condition's samples: (TrajInfo, cost per sample [N], mean grasp cost)."""
+    Cm, cv, cc, l = cost.quadratic(S.x, S.u)
+    grasp = cost.grasp_term(S.grasp_success)
+    dyn = dynamics.fit(S)
+    x0 = S.x[:, 0]
+    x0sigma = np.cov(x0.T, bias=True) + initial_state_var * np.eye(DX)
+    return TrajInfo(dyn, Cm, cv, cc, x0.mean(axis=0), x0sigma), l.sum(axis=1) + grasp, float(grasp.mean())
+
+
 class TrajOptAlgorithm:
     """Linear-Gaussian controllers per condition improved by the C-step alone."""
 
@@ -102,23 +112,18 @@ class TrajOptAlgorithm:
         kls, costs = [], []
         for m in range(self.M):
             S = samples.take(self.cond_of_world == m)
-            Cm, cv, cc, l = self.cost.quadratic(S.x, S.u)
-            grasp = self.cost.grasp_term(S.grasp_success)
-            costs.append(l.sum(axis=1) + grasp)
             t0 = time.perf_counter()
-            dyn = self.dynamics[m].fit(S)
+            info, cost, grasp = condition_info(S, self.dynamics[m], self.cost, self.cfg.algorithm.initial_state_var)
             t_dyn += time.perf_counter() - t0
-            x0 = S.x[:, 0]
-            x0sigma = np.cov(x0.T, bias=True) + self.cfg.algorithm.initial_state_var * np.eye(DX)
-            info = TrajInfo(dyn, Cm, cv, cc, x0.mean(axis=0), x0sigma)
+            costs.append(cost)
             t0 = time.perf_counter()
             if self.prev[m] is not None:
                 prev_ctrl, prev_info, prev_grasp = self.prev[m]
                 previous = estimate_cost(prev_ctrl, prev_info) + prev_grasp
                 predicted = estimate_cost(self.ctrls[m], prev_info) + prev_grasp
-                actual = estimate_cost(self.ctrls[m], info) + grasp.mean()
+                actual = estimate_cost(self.ctrls[m], info) + grasp
                 self.step_mult[m] = new_step_multiplier(previous, predicted, actual, self.step_mult[m], self.cfg.trajopt)
-            self.prev[m] = (self.ctrls[m], info, float(grasp.mean()))
+            self.prev[m] = (self.ctrls[m], info, grasp)
             new, self.eta[m], kl, _ = update(info, self.ctrls[m], self.step_mult[m], self.cfg.trajopt, eta=self.eta[m])
             self.ctrls[m] = new
             kls.append(kl)

@@ -162,15 +162,57 @@ class AlgorithmConfig:
     """The outer loop."""
 
     mode: str = "trajopt"
-    """"trajopt": linear-Gaussian controllers per condition only (the C-step alone)."""
+    """"trajopt": controllers per condition only (the C-step alone); "mdgps": with the CNN policy."""
     iterations: int = 10
-    """Iterations of sample -> fit dynamics -> C-step."""
+    """Iterations of sample -> fit dynamics -> C-step (-> S-step)."""
+    frozen_conv_iterations: int = 15
+    """MDGPS: the first iterations train the policy with the conv layers frozen (motor-skill pre-training)."""
+    objects: list[str] = field(default_factory=list)
+    """MDGPS training objects (catalogue names or mesh paths); empty: scene.object. Samples split evenly."""
+    sample_on: str = "policy"
+    """MDGPS: draw samples from the "policy" (after the first iteration) or from the "controllers"."""
     samples_per_condition: int = 5
-    """Trajectories sampled per condition per iteration (batched as worlds)."""
+    """Trajectories sampled per condition per iteration (batched as worlds), split between the objects."""
     eval_rollouts: int = 5
     """Rollouts per condition of the final controllers for the closing evaluation."""
     initial_state_var: float = 1e-6
     """Floor of the initial-state covariance."""
+
+
+@dataclass
+class PolicyConfig:
+    """The policy and its S-step (supervised regression onto the controllers)."""
+
+    sstep_iterations: int = 400
+    """Adam steps per S-step while the conv layers are frozen (fully connected part only)."""
+    full_sstep_iterations: int = 150
+    """Adam steps per S-step once the whole network trains (each step runs the conv layers)."""
+    batch_size: int = 64
+    """Time steps per Adam step."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    weight_decay: float = 1e-4
+    """L2 weight decay of Adam."""
+    linearization_prior: float = 1.0
+    """Weight [samples] of the pooled regression prior in the policy's linear-Gaussian fit."""
+
+
+@dataclass
+class VisionConfig:
+    """Vision pre-training: the rendered dataset and the network whose conv layers start the policy."""
+
+    images: int = 2000
+    """Images in the dataset (primitives at random placements, arm at random)."""
+    epochs: int = 20
+    """Training epochs."""
+    batch_size: int = 64
+    """Images per Adam step."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    conv1_init: str = ""
+    """File with first-layer weights [32, 3, 7, 7] (e.g. cut from an ImageNet net); empty: random."""
+    dir: str = "runs/vision"
+    """Where the dataset and the trained net are kept and reused (keyed by the settings that make them)."""
 
 
 @dataclass
@@ -188,6 +230,8 @@ class WorldConfig:
     cost: CostConfig = field(default_factory=CostConfig)
     trajopt: TrajOptConfig = field(default_factory=TrajOptConfig)
     algorithm: AlgorithmConfig = field(default_factory=AlgorithmConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    vision: VisionConfig = field(default_factory=VisionConfig)
 
     def validate(self) -> WorldConfig:
         s = self.sim
@@ -209,8 +253,15 @@ class WorldConfig:
             raise ConfigError(f"dynamics.kind = {self.dynamics.kind!r}: expected analytic, fitted or analytic+fitted")
         if self.dynamics.analytic_mode not in ("tape", "fd"):
             raise ConfigError(f"dynamics.analytic_mode = {self.dynamics.analytic_mode!r}: expected tape or fd")
-        if self.algorithm.mode != "trajopt":
-            raise ConfigError(f"algorithm.mode = {self.algorithm.mode!r}: only 'trajopt' is implemented so far")
+        if self.cost.lqr_hessian not in ("exact", "gauss_newton"):
+            raise ConfigError(f"cost.lqr_hessian = {self.cost.lqr_hessian!r}: expected exact or gauss_newton")
+        a = self.algorithm
+        if a.mode not in ("trajopt", "mdgps"):
+            raise ConfigError(f"algorithm.mode = {a.mode!r}: expected trajopt or mdgps")
+        if a.sample_on not in ("policy", "controllers"):
+            raise ConfigError(f"algorithm.sample_on = {a.sample_on!r}: expected policy or controllers")
+        if not 0 <= a.frozen_conv_iterations:
+            raise ConfigError(f"algorithm.frozen_conv_iterations must be >= 0, got {a.frozen_conv_iterations}")
         if self.algorithm.iterations < 1 or self.algorithm.samples_per_condition < 2:
             raise ConfigError("algorithm.iterations must be >= 1 and algorithm.samples_per_condition >= 2")
         if self.camera.width < 8 or self.camera.height < 8:
@@ -261,6 +312,8 @@ def _coerce(value, typ, key: str):
         if isinstance(value, str):
             return value
     elif origin is list:
+        if isinstance(value, str) and typing.get_args(typ) == (str,) and not value.lstrip().startswith("["):
+            value = [v.strip() for v in value.split(",") if v.strip()]  # --algorithm.objects cylinder,cube
         if isinstance(value, str):
             try:
                 value = tomllib.loads(f"v = {value}")["v"]
@@ -302,15 +355,29 @@ def resolve_path(path: str | Path) -> Path:
     return PROJECT_ROOT / p
 
 
-def load_toml(path: str | Path) -> dict:
+def _merge(base: dict, top: dict) -> dict:
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def load_toml(path: str | Path, _seen: tuple = ()) -> dict:
+    """A TOML config; a top-level ``base = "other.toml"`` (relative to this file) is loaded first and overridden."""
     p = resolve_path(path)
     if not p.is_file():
         raise ConfigError(f"config file not found: {path}")
     try:
         with open(p, "rb") as f:
-            return tomllib.load(f)
+            data = tomllib.load(f)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
+    base = data.pop("base", None)
+    if base is None:
+        return data
+    if p in _seen:
+        raise ConfigError(f"config file {path}: its base configs form a cycle")
+    return _merge(load_toml(p.parent / base, _seen + (p,)), data)
 
 
 def apply_overrides(data: dict, overrides: list[str]) -> dict:

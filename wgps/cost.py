@@ -37,6 +37,8 @@ class CostConfig:
     """C_grasp of a failed grasp."""
     final_multiplier: float = 1.0
     """Weight of the distance terms at the last step relative to the others (GPS's wp_final_multiplier)."""
+    lqr_hessian: str = "gauss_newton"
+    """Hessian the LQR step uses: "exact", or "gauss_newton" (drops the log term's negative radial curvature)."""
 
 
 @dataclass
@@ -68,8 +70,13 @@ class GraspCost:
         w[-1] = self.cfg.final_multiplier
         return w
 
-    def eval(self, x: np.ndarray, u: np.ndarray) -> CostExpansion:
-        """Cost and exact derivatives for x: [N, T, dX], u: [N, T, dU]."""
+    def eval(self, x: np.ndarray, u: np.ndarray, gauss_newton: bool = False) -> CostExpansion:
+        """Cost and derivatives for x: [N, T, dX], u: [N, T, dU]; exact unless ``gauss_newton``.
+
+        The exact Hessian of log(d^2 + alpha) is negative along the error direction once d^2 > alpha:
+        its quadratic model then promises an unbounded gain from overshooting the target, and the LQR
+        step can only be kept from following it by a large eta. Gauss-Newton keeps the PSD part.
+        """
         c = self.cfg
         N, T, dX = x.shape
         dU = u.shape[2]
@@ -82,9 +89,9 @@ class GraspCost:
         lx[..., EEF] = (wt * (2.0 * c.w_l2 + 2.0 * c.w_log / s))[..., None] * e
         lxx = np.zeros((N, T, dX, dX))
         eye = np.eye(9)
-        block = (wt * (2.0 * c.w_l2 + 2.0 * c.w_log / s))[..., None, None] * eye - (wt * 4.0 * c.w_log / s**2)[..., None, None] * (
-            e[..., :, None] * e[..., None, :]
-        )
+        block = (wt * (2.0 * c.w_l2 + 2.0 * c.w_log / s))[..., None, None] * eye
+        if not gauss_newton:
+            block = block - (wt * 4.0 * c.w_log / s**2)[..., None, None] * (e[..., :, None] * e[..., None, :])
         lxx[..., EEF, EEF] = block
         lu = 2.0 * c.w_u * u
         luu = np.broadcast_to(2.0 * c.w_u * np.eye(dU), (N, T, dU, dU)).copy()
@@ -99,8 +106,7 @@ class GraspCost:
     def quadratic(self, x: np.ndarray, u: np.ndarray):
         """The expansion averaged over samples in absolute coordinates (GPS's eval_cost):
         l(xu) ~ 0.5 xu^T Cm xu + xu^T cv + cc, with Cm [T, dX+dU, dX+dU], cv [T, dX+dU], cc [T]."""
-        ex = self.eval(x, u)
-        N, T, dX = x.shape
+        ex = self.eval(x, u, gauss_newton=self.cfg.lqr_hessian == "gauss_newton")
         Cm = np.concatenate(
             [np.concatenate([ex.lxx, np.swapaxes(ex.lux, 2, 3)], axis=3), np.concatenate([ex.lux, ex.luu], axis=3)], axis=2
         )

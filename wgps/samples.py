@@ -53,3 +53,9 @@ class Samples:
         """The samples at ``index`` (array of sample indices or a slice)."""
         pick = lambda a: None if a is None else a[index]  # noqa: E731
         return Samples(self.x[index], self.u[index], pick(self.obs_image), pick(self.grasp_success), pick(self.condition))
+
+    @staticmethod
+    def concatenate(parts: list[Samples]) -> Samples:
+        """The samples of ``parts`` one after another (optional fields kept where every part has them)."""
+        join = lambda name: None if any(getattr(p, name) is None for p in parts) else np.concatenate([getattr(p, name) for p in parts])  # noqa: E731
+        return Samples(join("x"), join("u"), join("obs_image"), join("grasp_success"), join("condition"))

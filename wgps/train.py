@@ -1,11 +1,16 @@
 """Train: ``python -m wgps.train [--config CONFIG] [--dynamics analytic|fitted|analytic+fitted] [--out DIR] [--resume]``.
 
-With ``algorithm.mode = "trajopt"`` (the only mode so far) it improves one linear-Gaussian
-controller per condition with the KL-constrained LQR step, then evaluates the final controllers'
-grasps. The run folder holds ``config.toml`` (the resolved config), ``metrics.csv`` (one row per
+With no arguments it trains the default MDGPS policy on the cylinder (configs/mdgps_cylinder.toml):
+vision pre-training (made once, kept under ``vision.dir``), then the MDGPS iterations, then the
+trained policy's grasps. ``algorithm.mode = "trajopt"`` improves the linear-Gaussian controllers
+alone (the C-step) and evaluates theirs.
+
+The run folder holds ``config.toml`` (the resolved config), ``metrics.csv`` (one row per
 iteration), ``metrics.png``, ``checkpoint.pkl`` (written atomically after every iteration) and
-``result.json``. ``--resume`` continues from the last complete iteration; a folder that holds a run
-of another config is refused.
+``result.json``; MDGPS adds ``policy.pt`` (weights, action variance, observation normalisation,
+config snapshot, code version) and ``recordings/<object>.usda`` (the final policy's rollout and
+grasp). ``--resume`` continues from the last complete iteration; a folder that holds a run of
+another config is refused.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from pathlib import Path
 from wgps.config import PROJECT_ROOT, WorldConfig, load_config, split_cli_overrides, to_dict
 from wgps.errors import WgpsError, cli_main
 
-DEFAULT_CONFIG = "configs/trajopt_cylinder.toml"
+DEFAULT_CONFIG = "configs/mdgps_cylinder.toml"
 
 
 def _toml(d: dict, prefix: str = "") -> str:
@@ -67,7 +72,6 @@ def plot_metrics(rows: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     it = [r["iteration"] for r in rows]
-    fig, axes = plt.subplots(2, 3, figsize=(12, 6))
     panels = [
         ("mean_cost", "mean sample cost"),
         ("final_eef_distance_m", "final eef distance [m]"),
@@ -76,6 +80,9 @@ def plot_metrics(rows: list[dict], path: Path) -> None:
         ("step_mult", "step multiplier"),
         ("t_total", "wall time per iteration [s]"),
     ]
+    if "sstep_loss" in rows[0]:
+        panels.insert(5, ("sstep_loss", "S-step loss (end of each S-step)"))
+    fig, axes = plt.subplots(2, (len(panels) + 1) // 2, figsize=(4 * ((len(panels) + 1) // 2), 6))
     for ax, (key, title) in zip(axes.flat, panels):
         ax.plot(it, [r[key] for r in rows], "o-")
         ax.set_title(title)
@@ -83,6 +90,10 @@ def plot_metrics(rows: list[dict], path: Path) -> None:
         ax.grid(True, alpha=0.3)
     axes[0, 1].axhline(0.01, color="r", ls="--", lw=1)
     axes[0, 1].set_yscale("log")
+    if "sstep_loss" in rows[0]:
+        axes.flat[5].set_yscale("log")
+    for ax in axes.flat[len(panels) :]:
+        ax.axis("off")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -127,9 +138,26 @@ def main(argv: list[str] | None = None) -> int:
 
     from tqdm import tqdm
 
-    from wgps.algorithm import TrajOptAlgorithm
+    t_setup = time.perf_counter()
+    setup_seconds = {}
+    if cfg.algorithm.mode == "mdgps":
+        import torch
 
-    algo = TrajOptAlgorithm(cfg)
+        from wgps.mdgps import MDGPSAlgorithm
+        from wgps.policy.vision import pretrained_vision
+
+        torch.set_num_threads(max(1, os.cpu_count() or 1))
+        vision, vision_metrics, setup_seconds = pretrained_vision(cfg)
+        print(
+            f"vision net: held-out error gripper {vision_metrics['test_gripper_error_cm']:.2f} cm, "
+            f"object {vision_metrics['test_object_error_cm']:.2f} cm"
+        )
+        algo = MDGPSAlgorithm(cfg, vision_encoder_state=vision.encoder.state_dict(), progress=True)
+    else:
+        from wgps.algorithm import TrajOptAlgorithm
+
+        algo = TrajOptAlgorithm(cfg)
+    setup_seconds["setup_total"] = time.perf_counter() - t_setup
     rows, start = [], 0
     if checkpoint is not None:
         algo.load_state_dict(checkpoint["algorithm"])
@@ -156,6 +184,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"stopped after iteration {itr} (--stop-after)")
             return 0
 
+    if cfg.algorithm.mode == "mdgps":
+        return _finish_mdgps(algo, cfg, cfg_dict, args.config, rows, out, setup_seconds)
     t0 = time.perf_counter()
     final = algo.evaluate()
     final_mean = algo.evaluate(noise_scale=0.0)
@@ -176,6 +206,34 @@ def main(argv: list[str] | None = None) -> int:
         f"grasp success {final['grasp_success']:.0%}; noise-free: {100 * final_mean['final_eef_distance_m']:.2f} cm, "
         f"{final_mean['grasp_success']:.0%}. Run folder: {out}"
     )
+    return 0
+
+
+def _finish_mdgps(algo, cfg, cfg_dict: dict, config_path: str, rows: list[dict], out: Path, setup_seconds: dict) -> int:
+    """Save the policy, record and evaluate it, write result.json and print the grasp success."""
+    import io
+
+    import torch
+
+    buf = io.BytesIO()
+    torch.save({"policy": algo.policy.state_dict(), "config": cfg_dict, "code": code_version()}, buf)
+    atomic_write_bytes(out / "policy.pt", buf.getvalue())
+    t0 = time.perf_counter()
+    final = algo.evaluate(recorder_dir=out / "recordings")
+    phases = ("t_sample", "t_grasp", "t_dynamics", "t_policy_fit", "t_trajopt", "t_sstep")
+    result = {
+        "config": config_path,
+        "dynamics": cfg.dynamics.kind,
+        "iterations": cfg.algorithm.iterations,
+        "samples_used": algo.samples_used,
+        "final_policy": final,
+        "sstep_loss_last": rows[-1]["sstep_loss"],
+        "seconds": {**setup_seconds, **{p[2:]: float(sum(r[p] for r in rows)) for p in phases}, "iterations": float(sum(r["t_total"] for r in rows)), "evaluation": time.perf_counter() - t0},
+        "code": code_version(),
+    }
+    (out / "result.json").write_text(json.dumps(result, indent=1))
+    per = ", ".join(f"{name} {v['grasp_success']:.0%} ({100 * v['final_eef_distance_m']:.1f} cm)" for name, v in final["per_object"].items())
+    print(f"trained policy, noise-free on the training placements: grasp success {final['grasp_success']:.0%} [{per}]. Run folder: {out}")
     return 0
 
 

@@ -35,14 +35,18 @@ class SpatialSoftmax(nn.Module):
 
 
 class ConvEncoder(nn.Module):
-    """3 conv layers x 32 filters (the first strided, as in GPS's visuomotor nets) + spatial softmax."""
+    """3 conv layers x 32 filters + spatial softmax: 150 -> 72 -> 34 -> 30 pixels.
+
+    The first two layers are strided (GPS's visuomotor nets stride only the first): on a 2-core CPU
+    that cuts the cost per image about 3x (the S-steps and every policy action run these layers).
+    """
 
     def __init__(self, image_size: int = 150):
         super().__init__()
         self.conv = nn.Sequential(
             nn.Conv2d(3, N_FILTERS, kernel_size=7, stride=2),
             nn.ReLU(),
-            nn.Conv2d(N_FILTERS, N_FILTERS, kernel_size=5),
+            nn.Conv2d(N_FILTERS, N_FILTERS, kernel_size=5, stride=2),
             nn.ReLU(),
             nn.Conv2d(N_FILTERS, N_FILTERS, kernel_size=5),
         )

@@ -1,12 +1,13 @@
 """Vision pre-training: a rendered dataset of the primitives with the arm at random, and the net.
 
     python -m wgps.policy.vision [--config configs/world.toml] [--images 2000] [--epochs 20]
-                                 [--out runs/vision] [--conv1-init PATH]
+                                 [--out runs/vision] [--conv1-init PATH]   (or --vision.KEY VALUE)
 
 The dataset: each image shows one primitive (cylinder, cube, sphere, in turn) at a random
 placement on the table and the arm at a random configuration near its workspace; the label is
 the gripper's 3 points and the object's 3 grasp-posture points in the world [m] (as the state
-encodes them). It is written once as .npz shards under ``<out>/dataset`` and reused.
+encodes them). It is written once as .npz shards under ``<vision.dir>/dataset_<hash>`` and reused; so is the
+trained net (see :func:`pretrained_vision`).
 
 The study initialised the first conv layer from an ImageNet-trained Inception-v3; no weights can
 be downloaded here, so the layer starts random unless ``--conv1-init`` names a file holding a
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import sys
 import time
@@ -29,7 +31,7 @@ from wgps.errors import WgpsError, cli_main
 from wgps.scene.objects import PRIMITIVES
 
 #: Half-ranges [rad] of the random arm configurations around the initial pose.
-ARM_SPREAD = np.array([0.5, 0.35, 0.5, 0.5, 0.6, 0.5, 1.0])
+ARM_SPREAD = np.array([0.25, 0.2, 0.25, 0.3, 0.3, 0.3, 1.0])
 #: Half-range [m] of the random object placements.
 PLACE_SPREAD = 0.12
 
@@ -158,33 +160,70 @@ def train_vision(images: np.ndarray, labels: np.ndarray, epochs: int, batch_size
     return net, metrics
 
 
+def _key(*parts) -> str:
+    return hashlib.sha1(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:10]
+
+
+def pretrained_vision(cfg: WorldConfig, progress: bool = True):
+    """The pre-trained :class:`VisionNet` for ``cfg.vision``, made (dataset, then training) only once.
+
+    Both are kept under ``cfg.vision.dir``, named by a hash of the settings that make them, so
+    every training set of a study reuses them. Returns (net, metrics, seconds spent now).
+    """
+    import torch
+
+    from wgps.config import resolve_path, to_dict
+    from wgps.policy.networks import VisionNet
+
+    v = cfg.vision
+    root = resolve_path(v.dir) if not Path(v.dir).is_absolute() else Path(v.dir)
+    scene = {k: to_dict(getattr(cfg, k)) for k in ("sim", "gripper", "camera")} | {"stage": cfg.scene.stage, "seed": cfg.seed}
+    data_dir = root / f"dataset_{_key(v.images, scene, ARM_SPREAD.tolist(), PLACE_SPREAD)}"
+    conv1 = Path(v.conv1_init) if v.conv1_init else None
+    net_path = data_dir / f"vision_{_key(v.epochs, v.batch_size, v.lr, str(conv1))}.pt"
+    seconds = {"dataset": 0.0, "vision": 0.0}
+    t0 = time.perf_counter()
+    if not (data_dir / "complete.json").is_file():
+        generate_dataset(cfg, v.images, data_dir, seed=cfg.seed, progress=progress)
+        seconds["dataset"] = time.perf_counter() - t0
+    if net_path.is_file():
+        saved = torch.load(net_path, map_location="cpu", weights_only=False)
+        net = VisionNet(cfg.camera.height)
+        net.load_state_dict(saved["net"])
+        return net, saved["metrics"], seconds
+    images, labels = load_dataset(data_dir)
+    t1 = time.perf_counter()
+    net, metrics = train_vision(images, labels, v.epochs, v.batch_size, v.lr, seed=cfg.seed, conv1_init=conv1, progress=progress)
+    seconds["vision"] = time.perf_counter() - t1
+    metrics.update(images=int(len(images)), train_seconds=seconds["vision"])
+    tmp = net_path.with_suffix(".tmp")
+    torch.save({"net": net.state_dict(), "metrics": metrics}, tmp)
+    tmp.replace(net_path)
+    (net_path.with_suffix(".json")).write_text(json.dumps(metrics, indent=1))
+    return net, metrics, seconds
+
+
 @cli_main
 def main(argv: list[str] | None = None) -> int:
     argv, overrides = split_cli_overrides(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", default="configs/world.toml")
-    p.add_argument("--images", type=int, default=2000)
-    p.add_argument("--epochs", type=int, default=20)
-    p.add_argument("--out", type=Path, default=Path("runs/vision"))
-    p.add_argument("--conv1-init", type=Path, default=None)
+    p.add_argument("--images", type=int, default=None, help="dataset size (vision.images)")
+    p.add_argument("--epochs", type=int, default=None, help="training epochs (vision.epochs)")
+    p.add_argument("--out", type=Path, default=None, help="dataset and net folder (vision.dir)")
+    p.add_argument("--conv1-init", type=Path, default=None, help="first-layer weights file (vision.conv1_init)")
     args = p.parse_args(argv)
+    for flag, key in ((args.images, "images"), (args.epochs, "epochs"), (args.out, "dir"), (args.conv1_init, "conv1_init")):
+        if flag is not None:
+            overrides.append(f"vision.{key}={flag}")
     import torch
 
     torch.set_num_threads(2)
     cfg = load_config(WorldConfig, args.config, overrides)
-    data_dir = args.out / "dataset"
-    t0 = time.perf_counter()
-    if not (data_dir / "complete.json").is_file():
-        generate_dataset(cfg, args.images, data_dir, seed=cfg.seed)
-    images, labels = load_dataset(data_dir)
-    t1 = time.perf_counter()
-    net, metrics = train_vision(images, labels, args.epochs, seed=cfg.seed, conv1_init=args.conv1_init)
-    metrics.update(dataset_seconds=t1 - t0, train_seconds=time.perf_counter() - t1, images=int(len(images)))
-    torch.save(net.state_dict(), args.out / "vision.pt")
-    (args.out / "vision_metrics.json").write_text(json.dumps(metrics, indent=1))
+    net, metrics, seconds = pretrained_vision(cfg)
     print(
         f"vision net: held-out error gripper {metrics['test_gripper_error_cm']:.2f} cm, object {metrics['test_object_error_cm']:.2f} cm "
-        f"({len(images)} images; dataset {metrics['dataset_seconds']:.0f} s, training {metrics['train_seconds']:.0f} s); wrote {args.out}/vision.pt"
+        f"({metrics['images']} images; dataset {seconds['dataset']:.0f} s, training {metrics['train_seconds']:.0f} s); kept in {cfg.vision.dir}"
     )
     return 0
 

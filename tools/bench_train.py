@@ -1,0 +1,110 @@
+"""Wall time of MDGPS training per phase: one iteration of each kind, and the whole default schedule.
+
+    python tools/bench_train.py [--config configs/mdgps_cylinder.toml] [--json]
+    python tools/bench_train.py --run runs/mdgps_cylinder [--json]     # a finished run's measured phases
+
+Without ``--run`` it times the vision pre-training (or loads it if ``vision.dir`` already holds it:
+then its recorded training time is used), one frozen-conv iteration and one full-training
+iteration of the config, and estimates the whole schedule as
+setup + frozen_conv_iterations x frozen + (iterations - frozen_conv_iterations) x full.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+PHASES = ("t_sample", "t_grasp", "t_dynamics", "t_policy_fit", "t_trajopt", "t_sstep", "t_total")
+
+
+def _table(rows: dict[str, dict[str, float]]) -> str:
+    cols = list(next(iter(rows.values())))
+    lines = ["| | " + " | ".join(c.removeprefix("t_") for c in cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    for name, r in rows.items():
+        lines.append(f"| {name} | " + " | ".join(f"{r[c]:.1f}" for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def from_run(run: Path) -> dict:
+    with open(run / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    result = json.loads((run / "result.json").read_text()) if (run / "result.json").is_file() else {}
+    kinds = {"frozen conv": [r for r in rows if r["conv_trained"] == "False"], "full training": [r for r in rows if r["conv_trained"] == "True"]}
+    per_iteration = {k: {p: sum(float(r[p]) for r in v) / len(v) for p in PHASES} for k, v in kinds.items() if v}
+    return {"run": str(run), "iterations": len(rows), "per_iteration_mean_s": per_iteration, "seconds": result.get("seconds", {})}
+
+
+def measure(config: str, overrides: list[str]) -> dict:
+    import torch
+
+    from wgps.config import WorldConfig, load_config
+    from wgps.mdgps import MDGPSAlgorithm
+    from wgps.policy.vision import pretrained_vision
+
+    torch.set_num_threads(2)
+    cfg = load_config(WorldConfig, config, overrides)
+    t0 = time.perf_counter()
+    vision, metrics, seconds = pretrained_vision(cfg)
+    vision_s = seconds["dataset"] + (seconds["vision"] or metrics.get("train_seconds", 0.0))
+    t1 = time.perf_counter()
+    algo = MDGPSAlgorithm(cfg, vision_encoder_state=vision.encoder.state_dict(), progress=True)
+    build_s = time.perf_counter() - t1
+    a = cfg.algorithm
+    frozen = algo.iteration(0)
+    algo.cfg.algorithm.frozen_conv_iterations = 0  # the next iteration trains the whole network
+    full = algo.iteration(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        t2 = time.perf_counter()
+        algo.evaluate(recorder_dir=Path(tmp))
+        eval_s = time.perf_counter() - t2
+    n_full = a.iterations - a.frozen_conv_iterations
+    per = {"frozen conv": {p: getattr(frozen, p) for p in PHASES}, "full training": {p: getattr(full, p) for p in PHASES}}
+    total = vision_s + build_s + a.frozen_conv_iterations * frozen.t_total + n_full * full.t_total + eval_s
+    return {
+        "config": config,
+        "per_iteration_s": per,
+        "vision_s": vision_s,
+        "world_build_s": build_s,
+        "evaluation_s": eval_s,
+        "schedule": f"{a.frozen_conv_iterations} frozen + {n_full} full",
+        "estimated_total_s": total,
+        "measured_since_start_s": time.perf_counter() - t0,
+    }
+
+
+def main() -> int:
+    from wgps.config import split_cli_overrides
+
+    argv, overrides = split_cli_overrides(sys.argv[1:])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", default="configs/mdgps_cylinder.toml")
+    p.add_argument("--run", type=Path, default=None, help="summarise a finished run instead of measuring")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    out = from_run(args.run) if args.run else measure(args.config, overrides)
+    if args.json:
+        print(json.dumps(out, indent=1))
+        return 0
+    per = out.get("per_iteration_s") or out["per_iteration_mean_s"]
+    print("wall time per iteration [s]:\n" + _table(per))
+    if args.run:
+        print("\nwhole run [s]: " + ", ".join(f"{k} {v:.0f}" for k, v in out["seconds"].items()))
+    else:
+        print(
+            f"\nvision {out['vision_s']:.0f} s, worlds {out['world_build_s']:.0f} s, evaluation {out['evaluation_s']:.0f} s; "
+            f"schedule {out['schedule']}: estimated {out['estimated_total_s'] / 60:.1f} min in all"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    from wgps.errors import cli_main
+
+    sys.exit(cli_main(main)())

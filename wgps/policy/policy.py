@@ -1,0 +1,99 @@
+"""The Gaussian visuomotor policy pi(u | image, x) = N(net(image, x), diag(var)) and its S-step.
+
+The network is :class:`~wgps.policy.networks.PolicyNet`; the diagonal variance is set from the
+controllers' precisions as GPS does (the inverse of their mean precision's diagonal).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from wgps.config import PolicyConfig
+from wgps.policy.networks import PolicyNet, images_to_tensor
+from wgps.policy.sstep import precision_weighted_loss
+
+#: Images per forward pass when evaluating many (keeps the conv activations' memory bounded).
+CHUNK = 128
+
+
+class GaussianPolicy:
+    """A :class:`PolicyNet` with a diagonal action covariance; acts on batched worlds."""
+
+    needs_image = True
+
+    def __init__(self, net: PolicyNet, var: np.ndarray | None = None):
+        self.net = net
+        self.var = np.ones(7) if var is None else np.asarray(var, dtype=np.float64)
+        self.noise_scale = 1.0
+
+    # -- acting -----------------------------------------------------------------------------
+
+    def features(self, images: np.ndarray) -> torch.Tensor:
+        """Feature points [B, 64] of uint8 images [B, H, W, 3] (no gradient)."""
+        with torch.no_grad():
+            return torch.cat([self.net.encoder(images_to_tensor(images[i : i + CHUNK])) for i in range(0, len(images), CHUNK)])
+
+    def mean_actions(self, images: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """Mean torques [B, 7] for images [B, H, W, 3] and states x [B, 32]."""
+        with torch.no_grad():
+            state = torch.as_tensor(x, dtype=torch.float32)
+            u = self.net.forward_features(self.features(images), state)
+        return u.double().numpy()
+
+    def act(self, x: np.ndarray, t: int, noise: np.ndarray | None = None, image: np.ndarray | None = None) -> np.ndarray:
+        u = self.mean_actions(image, x)
+        if noise is not None and self.noise_scale:
+            u = u + self.noise_scale * noise * np.sqrt(self.var)
+        return u
+
+    # -- the S-step -----------------------------------------------------------------------
+
+    def fit(self, images: np.ndarray, x: np.ndarray, u_target: np.ndarray, precision: np.ndarray, cfg: PolicyConfig, train_conv: bool, rng: np.random.Generator) -> list[float]:
+        """Precision-weighted regression of the mean action onto the controllers' mean actions.
+
+        Args:
+            images: [B, H, W, 3] uint8; x: [B, 32] states; u_target: [B, 7] the controllers' mean
+            actions there [N m]; precision: [B, 7, 7] the controllers' inverse action covariances.
+            train_conv: train the whole network (else the conv layers stay frozen and their
+            feature points are computed once).
+        Returns the loss of every Adam step.
+        """
+        net = self.net
+        if not hasattr(self, "_normalised"):  # the first S-step fixes the observation normalisation
+            net.obs_mean.copy_(torch.as_tensor(x.mean(axis=0), dtype=torch.float32))
+            net.obs_std.copy_(torch.as_tensor(x.std(axis=0) + 1e-3, dtype=torch.float32))
+            self._normalised = True
+        # Precision scaled to unit mean trace keeps the learning rate's meaning across iterations.
+        scale = np.trace(precision, axis1=1, axis2=2).mean() / precision.shape[1]
+        prc = torch.as_tensor(precision / scale, dtype=torch.float32)
+        target = torch.as_tensor(u_target, dtype=torch.float32)
+        state = torch.as_tensor(x, dtype=torch.float32)
+        params = list(net.parameters()) if train_conv else list(net.fc.parameters())
+        opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+        features = None if train_conv else self.features(images)
+        steps = cfg.full_sstep_iterations if train_conv else cfg.sstep_iterations
+        losses = []
+        for _ in range(steps):
+            idx = rng.integers(0, len(x), min(cfg.batch_size, len(x)))
+            if train_conv:
+                pred = net(images_to_tensor(images[idx]), state[idx])
+            else:
+                pred = net.forward_features(features[idx], state[idx])
+            loss = precision_weighted_loss(pred, target[idx], prc[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            losses.append(float(loss.detach()))
+        # GPS: the policy's variance is the inverse of the mean precision's diagonal.
+        self.var = 1.0 / np.diag(precision.mean(axis=0))
+        return losses
+
+    def state_dict(self) -> dict:
+        return {"net": {k: v.clone() for k, v in self.net.state_dict().items()}, "var": self.var.copy(), "normalised": hasattr(self, "_normalised")}
+
+    def load_state_dict(self, s: dict) -> None:
+        self.net.load_state_dict(s["net"])
+        self.var = s["var"].copy()
+        if s["normalised"]:
+            self._normalised = True
