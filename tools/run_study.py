@@ -1,0 +1,87 @@
+"""Reproduce the study: train the seven training sets, then run both experiments; resumable.
+
+    python tools/run_study.py [--trials 10] [--sets cylinder,cube,...] [--runs runs/study] [--out results]
+                              [--dynamics analytic|fitted|analytic+fitted]
+
+1. Trains ``configs/mdgps_<set>.toml`` for each set (cylinder, cube, sphere, each pair, all three)
+   into ``<runs>/<set>``; a set whose run already finished is skipped, a killed one resumes.
+2. Generalisation: every policy (and the open-loop planner) on the six objects, ``--trials``
+   random placements each -> ``<out>/success.{md,csv,png}``.
+3. Robustness: every policy, blind and sighted, and the planner, with the given object position
+   wrong by 0-5 cm (on the first object) -> ``<out>/robustness.{md,csv,png}``.
+Writes ``<out>/README.md``: the commit, the configs, the commands and the wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SETS = ("cylinder", "cube", "sphere", "cylinder_cube", "cylinder_sphere", "cube_sphere", "primitives")
+OBJECTS = "cylinder,cube,sphere,duck,nut,mechanical_part"
+POSE_ERRORS = "0,0.01,0.02,0.03,0.05"
+
+
+def run(cmd: list[str]) -> None:
+    print("+ " + " ".join(cmd), flush=True)
+    r = subprocess.run(cmd, cwd=ROOT, check=False)
+    if r.returncode != 0:
+        sys.exit(f"error: step failed ({r.returncode}): {' '.join(cmd)}")
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--sets", default=",".join(SETS))
+    p.add_argument("--trials", type=int, default=10)
+    p.add_argument("--runs", type=Path, default=Path("runs/study"))
+    p.add_argument("--out", type=Path, default=Path("results"))
+    p.add_argument("--dynamics", default="analytic", choices=["analytic", "fitted", "analytic+fitted"])
+    args = p.parse_args()
+    sets = [s.strip() for s in args.sets.split(",") if s.strip()]
+    unknown = [s for s in sets if not (ROOT / "configs" / f"mdgps_{s}.toml").is_file()]
+    if unknown:
+        sys.exit(f"error: no config for training set(s) {unknown}: expected configs/mdgps_<set>.toml")
+    t0 = time.perf_counter()
+    py = sys.executable
+    for s in sets:
+        out = args.runs / s
+        if (out / "result.json").is_file():
+            print(f"{s}: trained already ({out})")
+            continue
+        resume = ["--resume"] if (out / "checkpoint.pkl").is_file() else []
+        run([py, "-m", "wgps.train", "--config", f"configs/mdgps_{s}.toml", "--dynamics", args.dynamics, "--out", str(out), *resume])
+    t_train = time.perf_counter() - t0
+    policies = [arg for s in sets for arg in ("--policy", str(args.runs / s))]
+    run([py, "-m", "wgps.evaluate", *policies, "--objects", OBJECTS, "--trials", str(args.trials), "--pose-error", POSE_ERRORS, "--out", str(args.out)])
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=False).stdout.strip()
+    seconds = {"training": t_train, "total": time.perf_counter() - t0}
+    results = {s: json.loads((args.runs / s / "result.json").read_text()) for s in sets}
+    lines = [
+        "# Study results",
+        "",
+        f"Made by `python tools/run_study.py --trials {args.trials} --dynamics {args.dynamics}` at commit `{commit}`;"
+        f" configs `configs/mdgps_<set>.toml` for the sets {', '.join(sets)}.",
+        f"Wall time this invocation: training {seconds['training'] / 60:.0f} min (sets trained earlier not counted), total {seconds['total'] / 60:.0f} min.",
+        "",
+        "## Training (each policy on its own training placements, noise-free)",
+        "",
+        "| set | grasp success | final eef distance [cm] | training time [min] |",
+        "|---|---|---|---|",
+    ]
+    for s, r in results.items():
+        f = r["final_policy"]
+        lines.append(f"| {s} | {f['grasp_success']:.0%} | {100 * f['final_eef_distance_m']:.2f} | {r['seconds']['iterations'] / 60:.1f} |")
+    lines += ["", "## Generalisation", "", (args.out / "success.md").read_text(), "![success](success.png)", ""]
+    lines += ["## Robustness", "", (args.out / "robustness.md").read_text(), "![robustness](robustness.png)", ""]
+    (args.out / "README.md").write_text("\n".join(lines))
+    print(f"wrote {args.out}/README.md ({seconds['total'] / 60:.0f} min)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
