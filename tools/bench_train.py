@@ -4,9 +4,9 @@
     python tools/bench_train.py --run runs/mdgps_cylinder [--json]     # a finished run's measured phases
 
 Without ``--run`` it times the vision pre-training (or loads it if ``vision.dir`` already holds it:
-then its recorded training time is used), one frozen-conv iteration and one full-training
-iteration of the config, and estimates the whole schedule as
-setup + frozen_conv_iterations x frozen + (iterations - frozen_conv_iterations) x full.
+then its recorded training time is used), the first iteration (controllers' samples, two S-steps),
+a frozen-conv iteration and a full-training iteration of the config, and estimates the schedule
+as setup + first + (frozen_conv_iterations - 1) x frozen + (iterations - frozen_conv_iterations) x full.
 """
 
 from __future__ import annotations
@@ -57,16 +57,17 @@ def measure(config: str, overrides: list[str]) -> dict:
     algo = MDGPSAlgorithm(cfg, vision_encoder_state=vision.encoder.state_dict(), progress=True)
     build_s = time.perf_counter() - t1
     a = cfg.algorithm
-    frozen = algo.iteration(0)
-    algo.cfg.algorithm.frozen_conv_iterations = 0  # the next iteration trains the whole network
-    full = algo.iteration(1)
+    first = algo.iteration(0)  # from the controllers, with the extra catch-up S-step
+    frozen = algo.iteration(1) if a.frozen_conv_iterations > 1 else first
+    full = algo.iteration(max(2, a.frozen_conv_iterations))  # an index past the frozen ones: the whole network trains
     with tempfile.TemporaryDirectory() as tmp:
         t2 = time.perf_counter()
         algo.evaluate(recorder_dir=Path(tmp))
         eval_s = time.perf_counter() - t2
     n_full = a.iterations - a.frozen_conv_iterations
-    per = {"frozen conv": {p: getattr(frozen, p) for p in PHASES}, "full training": {p: getattr(full, p) for p in PHASES}}
-    total = vision_s + build_s + a.frozen_conv_iterations * frozen.t_total + n_full * full.t_total + eval_s
+    per = {name: {p: getattr(st, p) for p in PHASES} for name, st in (("first", first), ("frozen conv", frozen), ("full training", full))}
+    n_frozen = max(0, a.frozen_conv_iterations - 1)
+    total = vision_s + build_s + first.t_total + n_frozen * frozen.t_total + n_full * full.t_total + eval_s
     return {
         "config": config,
         "per_iteration_s": per,
