@@ -70,7 +70,55 @@ def condition_info(S: Samples, dynamics, cost: GraspCost, initial_state_var: flo
     return TrajInfo(dyn, Cm, cv, cc, x0.mean(axis=0), x0sigma), l.sum(axis=1) + grasp, float(grasp.mean())
 
 
-class TrajOptAlgorithm:
+def adjusted_step_mult(prev: tuple | None, ref: LinearGaussianController, info: TrajInfo, grasp: float, step_mult: float, cfg) -> float:
+    """GPS's step adjustment from the last iteration's ``prev = (reference, TrajInfo, mean grasp cost)``.
+
+    ``ref`` is this iteration's KL reference (the controller itself, or under MDGPS the policy's
+    linear fit): its cost under the old and the new dynamics gives the predicted and the actual
+    improvement over the old reference.
+    """
+    if prev is None:
+        return step_mult
+    prev_ref, prev_info, prev_grasp = prev
+    previous = estimate_cost(prev_ref, prev_info) + prev_grasp
+    predicted = estimate_cost(ref, prev_info) + prev_grasp
+    actual = estimate_cost(ref, info) + grasp
+    return new_step_multiplier(previous, predicted, actual, step_mult, cfg)
+
+
+class CStepState:
+    """Checkpointing of what every algorithm here keeps per condition: controllers, step sizes, dual
+    variables, the last iteration's references, the RNG and the fitted dynamics' sample buffers."""
+
+    def state_dict(self) -> dict:
+        return {
+            "K": np.stack([c.K for c in self.ctrls]),
+            "k": np.stack([c.k for c in self.ctrls]),
+            "pol_covar": np.stack([c.pol_covar for c in self.ctrls]),
+            "step_mult": self.step_mult.copy(),
+            "eta": self.eta.copy(),
+            "samples_used": self.samples_used,
+            "rng": self.rng.bit_generator.state,
+            "prev": self.prev,
+            # Fitted dynamics keep a sample buffer and a mixture seed: part of the state to resume exactly.
+            "dynamics": [
+                (d.buffer, d.gmm.rng.bit_generator.state) if hasattr(d, "buffer") else None for d in self.dynamics
+            ],
+        }
+
+    def load_state_dict(self, s: dict) -> None:
+        self.ctrls = [LinearGaussianController(s["K"][m], s["k"][m], s["pol_covar"][m]) for m in range(self.M)]
+        self.step_mult = s["step_mult"].copy()
+        self.eta = s["eta"].copy()
+        self.samples_used = s["samples_used"]
+        self.rng.bit_generator.state = s["rng"]
+        self.prev = s["prev"]
+        for d, saved in zip(self.dynamics, s.get("dynamics", [None] * self.M)):
+            if saved is not None:
+                d.buffer, d.gmm.rng.bit_generator.state = list(saved[0]), saved[1]
+
+
+class TrajOptAlgorithm(CStepState):
     """Linear-Gaussian controllers per condition improved by the C-step alone."""
 
     def __init__(self, cfg, rng: np.random.Generator | None = None):
@@ -117,12 +165,7 @@ class TrajOptAlgorithm:
             t_dyn += time.perf_counter() - t0
             costs.append(cost)
             t0 = time.perf_counter()
-            if self.prev[m] is not None:
-                prev_ctrl, prev_info, prev_grasp = self.prev[m]
-                previous = estimate_cost(prev_ctrl, prev_info) + prev_grasp
-                predicted = estimate_cost(self.ctrls[m], prev_info) + prev_grasp
-                actual = estimate_cost(self.ctrls[m], info) + grasp
-                self.step_mult[m] = new_step_multiplier(previous, predicted, actual, self.step_mult[m], self.cfg.trajopt)
+            self.step_mult[m] = adjusted_step_mult(self.prev[m], self.ctrls[m], info, grasp, self.step_mult[m], self.cfg.trajopt)
             self.prev[m] = (self.ctrls[m], info, grasp)
             new, self.eta[m], kl, _ = update(info, self.ctrls[m], self.step_mult[m], self.cfg.trajopt, eta=self.eta[m])
             self.ctrls[m] = new
@@ -149,32 +192,3 @@ class TrajOptAlgorithm:
         samples, success, _, _ = self.run_samples(noise_scale)
         d = final_eef_distance(samples.x)
         return {"final_eef_distance_m": float(d.mean()), "grasp_success": float(success.mean()), "rollouts": int(samples.N)}
-
-    # -- checkpointing ---------------------------------------------------------------------
-
-    def state_dict(self) -> dict:
-        return {
-            "K": np.stack([c.K for c in self.ctrls]),
-            "k": np.stack([c.k for c in self.ctrls]),
-            "pol_covar": np.stack([c.pol_covar for c in self.ctrls]),
-            "step_mult": self.step_mult.copy(),
-            "eta": self.eta.copy(),
-            "samples_used": self.samples_used,
-            "rng": self.rng.bit_generator.state,
-            "prev": self.prev,
-            # Fitted dynamics keep a sample buffer and a mixture seed: part of the state to resume exactly.
-            "dynamics": [
-                (d.buffer, d.gmm.rng.bit_generator.state) if hasattr(d, "buffer") else None for d in self.dynamics
-            ],
-        }
-
-    def load_state_dict(self, s: dict) -> None:
-        self.ctrls = [LinearGaussianController(s["K"][m], s["k"][m], s["pol_covar"][m]) for m in range(self.M)]
-        self.step_mult = s["step_mult"].copy()
-        self.eta = s["eta"].copy()
-        self.samples_used = s["samples_used"]
-        self.rng.bit_generator.state = s["rng"]
-        self.prev = s["prev"]
-        for d, saved in zip(self.dynamics, s.get("dynamics", [None] * self.M)):
-            if saved is not None:
-                d.buffer, d.gmm.rng.bit_generator.state = list(saved[0]), saved[1]

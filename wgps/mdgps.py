@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from wgps.algorithm import StackedController, condition_info, final_eef_distance
+from wgps.algorithm import CStepState, StackedController, adjusted_step_mult, condition_info, final_eef_distance
 from wgps.cost import GraspCost
 from wgps.dynamics import make_dynamics
 from wgps.policy.networks import PolicyNet
@@ -32,7 +32,7 @@ from wgps.policy.policy import GaussianPolicy
 from wgps.policy.sstep import fit_policy_linearization
 from wgps.samples import Samples
 from wgps.sampling import sample
-from wgps.trajopt import estimate_cost, init_controller, new_step_multiplier, update
+from wgps.trajopt import init_controller, update
 from wgps.world import DX, World
 
 
@@ -69,7 +69,7 @@ class _ObjectGroup:
     cond_of_world: np.ndarray  # [W] global condition index of each world
 
 
-class MDGPSAlgorithm:
+class MDGPSAlgorithm(CStepState):
     """The MDGPS outer loop over conditions = training objects x placements."""
 
     def __init__(self, cfg, vision_encoder_state: dict | None = None, rng: np.random.Generator | None = None, progress: bool = False):
@@ -144,7 +144,7 @@ class MDGPSAlgorithm:
         k = np.stack([self.ctrls[m].k for m in samples.condition])
         prc = np.stack([self.ctrls[m].inv_pol_covar for m in samples.condition])  # [N, T, dU, dU]
         u_target = np.einsum("ntij,ntj->nti", K, samples.x) + k
-        flat = lambda a: a.reshape(N * T, *a.shape[2:])  # noqa: E731
+        flat = lambda a: a.reshape(N * T, *a.shape[2:])
         return self.policy.fit(flat(samples.obs_image), flat(samples.x), flat(u_target), flat(prc), self.cfg.policy, train_conv, self.rng)
 
     def _policy_fits(self, samples: Samples) -> list:
@@ -187,12 +187,7 @@ class MDGPSAlgorithm:
         kls = []
         t0 = time.perf_counter()
         for m in range(self.M):
-            if self.prev[m] is not None:
-                prev_fit, prev_info, prev_grasp = self.prev[m]
-                previous = estimate_cost(prev_fit, prev_info) + prev_grasp
-                predicted = estimate_cost(fits[m], prev_info) + prev_grasp
-                actual = estimate_cost(fits[m], infos[m]) + grasps[m]
-                self.step_mult[m] = new_step_multiplier(previous, predicted, actual, self.step_mult[m], self.cfg.trajopt)
+            self.step_mult[m] = adjusted_step_mult(self.prev[m], fits[m], infos[m], grasps[m], self.step_mult[m], self.cfg.trajopt)
             self.prev[m] = (fits[m], infos[m], grasps[m])
             self.ctrls[m], self.eta[m], kl, _ = update(infos[m], fits[m], self.step_mult[m], self.cfg.trajopt, eta=self.eta[m])
             kls.append(kl)
@@ -258,32 +253,11 @@ class MDGPSAlgorithm:
     # -- checkpointing ------------------------------------------------------------------------
 
     def state_dict(self) -> dict:
-        return {
-            "K": np.stack([c.K for c in self.ctrls]),
-            "k": np.stack([c.k for c in self.ctrls]),
-            "pol_covar": np.stack([c.pol_covar for c in self.ctrls]),
-            "step_mult": self.step_mult.copy(),
-            "eta": self.eta.copy(),
-            "samples_used": self.samples_used,
-            "rng": self.rng.bit_generator.state,
-            "prev": self.prev,
-            "policy": self.policy.state_dict(),
-            "dynamics": [(d.buffer, d.gmm.rng.bit_generator.state) if hasattr(d, "buffer") else None for d in self.dynamics],
-        }
+        return {**super().state_dict(), "policy": self.policy.state_dict()}
 
     def load_state_dict(self, s: dict) -> None:
-        from wgps.controller import LinearGaussianController
-
-        self.ctrls = [LinearGaussianController(s["K"][m], s["k"][m], s["pol_covar"][m]) for m in range(self.M)]
-        self.step_mult = s["step_mult"].copy()
-        self.eta = s["eta"].copy()
-        self.samples_used = s["samples_used"]
-        self.rng.bit_generator.state = s["rng"]
-        self.prev = s["prev"]
+        super().load_state_dict(s)
         self.policy.load_state_dict(s["policy"])
-        for d, saved in zip(self.dynamics, s["dynamics"]):
-            if saved is not None:
-                d.buffer, d.gmm.rng.bit_generator.state = list(saved[0]), saved[1]
 
 
 def _file_name(name: str) -> str:

@@ -26,6 +26,8 @@ class GaussianPolicy:
         self.net = net
         self.var = np.ones(7) if var is None else np.asarray(var, dtype=np.float64)
         self.noise_scale = 1.0
+        self.normalised = False
+        """Whether the observation normalisation is fixed (by the first S-step)."""
 
     # -- acting -----------------------------------------------------------------------------
 
@@ -60,10 +62,10 @@ class GaussianPolicy:
         Returns the loss of every Adam step.
         """
         net = self.net
-        if not hasattr(self, "_normalised"):  # the first S-step fixes the observation normalisation
+        if not self.normalised:
             net.obs_mean.copy_(torch.as_tensor(x.mean(axis=0), dtype=torch.float32))
             net.obs_std.copy_(torch.as_tensor(x.std(axis=0) + 1e-3, dtype=torch.float32))
-            self._normalised = True
+            self.normalised = True
         # Precision scaled to unit mean trace keeps the learning rate's meaning across iterations.
         scale = np.trace(precision, axis1=1, axis2=2).mean() / precision.shape[1]
         prc = torch.as_tensor(precision / scale, dtype=torch.float32)
@@ -90,10 +92,9 @@ class GaussianPolicy:
         return losses
 
     def state_dict(self) -> dict:
-        return {"net": {k: v.clone() for k, v in self.net.state_dict().items()}, "var": self.var.copy(), "normalised": hasattr(self, "_normalised")}
+        return {"net": {k: v.clone() for k, v in self.net.state_dict().items()}, "var": self.var.copy(), "normalised": self.normalised}
 
     def load_state_dict(self, s: dict) -> None:
         self.net.load_state_dict(s["net"])
         self.var = s["var"].copy()
-        if s["normalised"]:
-            self._normalised = True
+        self.normalised = s["normalised"]
