@@ -56,6 +56,11 @@ def test_evaluate_writes_tables_and_reports_unholdable(untrained_policy):
     assert "cannot grasp" in table and "too large for the gripper" in table  # the crate is reported, not skipped
     rob = (out / "robustness.csv").read_text()
     assert "image blanked" in rob and rob.count("\n") == 1 + 2 * 3
+    # run again: every result comes from cells.json, the tables are the same
+    r2 = evaluate("--policy", str(root / "run"), "--objects", f"cylinder,{root / 'crate.stl'}", "--trials", "2", "--pose-error", "0,0.03", "--out", str(out), *TINY)
+    assert r2.returncode == 0, r2.stderr[-3000:]
+    assert "(0 results measured, 8 reused" in r2.stdout
+    assert (out / "success.md").read_text() == table and (out / "robustness.csv").read_text() == rob
 
 
 def test_evaluate_missing_inputs_are_one_line(untrained_policy, tmp_path):

@@ -14,6 +14,11 @@ too flat, out of reach) is reported in its cells, not skipped.
 by each offset [m] in a random direction on the table; success against offset for each policy,
 for the same policy with its image blanked, and for the open-loop baseline, in
 ``robustness.md``/``.csv``/``.png``.
+
+Every result (one policy variant on one object at one pose error) is kept in ``<out>/cells.json``
+as soon as it is measured, keyed by the policy file's content, the world configuration, the
+object and the trial settings: a killed evaluation resumes where it stopped, and adding a policy
+to an evaluation runs only the new policy (``--fresh`` measures everything again).
 """
 
 from __future__ import annotations
@@ -21,8 +26,10 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import hashlib
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -61,7 +68,7 @@ def load_policy(run: Path):
         cfg = from_dict(WorldConfig, saved["config"])
     except ConfigError:
         raise
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 -- whatever makes the file unreadable is the user's to see
         raise WgpsError(f"cannot read policy {path}: {exc}") from None
     policy = GaussianPolicy(PolicyNet(cfg.camera.height))
     policy.load_state_dict(saved["policy"])
@@ -96,13 +103,6 @@ class JointPathController:
         return self.kp * (self.q_ref[:, t] - x[:, :7]) - self.kd * x[:, 7:14]
 
 
-def _trial_conditions(trials: int, spread: float, rng: np.random.Generator) -> np.ndarray:
-    c = np.zeros((trials, 3))
-    c[:, :2] = rng.uniform(-spread, spread, (trials, 2))
-    c[:, 2] = rng.uniform(0.0, np.pi, trials)
-    return c
-
-
 def _pose_errors(trials: int, offset: float, rng: np.random.Generator) -> np.ndarray:
     angle = rng.uniform(0.0, 2 * np.pi, trials)
     return offset * np.stack([np.cos(angle), np.sin(angle), np.zeros(trials)], axis=1)
@@ -131,12 +131,82 @@ def run_trials(world, controller, conditions: np.ndarray, pose_error: np.ndarray
             rec.close()
 
 
+class CellCache:
+    """Measured cells in a JSON file, written atomically after each one."""
+
+    def __init__(self, path: Path, fresh: bool = False):
+        self.path = path
+        self.cells: dict[str, dict] = {}
+        self.reused = self.measured = 0
+        if path.is_file() and not fresh:
+            try:
+                self.cells = json.loads(path.read_text())
+            except (OSError, ValueError):
+                self.cells = {}  # a damaged cache only costs a re-measurement
+
+    def get(self, key: str) -> list[bool] | None:
+        cell = self.cells.get(key)
+        self.reused += cell is not None
+        return None if cell is None else [bool(v) for v in cell["success"]]
+
+    def put(self, key: str, description: dict, success: np.ndarray) -> None:
+        self.measured += 1
+        self.cells[key] = {**description, "success": [bool(v) for v in success]}
+        tmp = self.path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(self.cells, indent=1))
+        os.replace(tmp, self.path)
+
+
+def _digest(*parts) -> str:
+    h = hashlib.sha256()
+    for part in parts:
+        h.update(part if isinstance(part, bytes) else json.dumps(part, sort_keys=True).encode())
+    return h.hexdigest()[:16]
+
+
+def _file_digest(path: Path) -> str:
+    return _digest(path.read_bytes())
+
+
+def _world_digest(cfg: WorldConfig) -> str:
+    """What a trial's outcome depends on besides the controller: the world's sections of the config."""
+    from wgps.config import to_dict
+
+    d = to_dict(cfg)
+    return _digest({k: d[k] for k in ("scene", "sim", "gripper", "grasp", "camera")})
+
+
+def _object_digest(obj: str) -> str:
+    path = Path(obj)
+    return _file_digest(path) if path.is_file() else obj
+
+
+class ObjectTrials:
+    """The trials on one object: results come from the cache, or from a World built on first need."""
+
+    def __init__(self, cfg: WorldConfig, conditions: np.ndarray, cache: CellCache, trial_settings: dict, rng):
+        self.cfg, self.conditions, self.cache, self.rng = cfg, conditions, cache, rng
+        self.trial_settings = trial_settings
+        self.key = (_world_digest(cfg), _object_digest(cfg.scene.object), trial_settings)
+        self.world = None
+
+    def measure(self, name: str, digest: str, controller, offset: float | None, pose_error=None, recorder_path=None) -> np.ndarray:
+        """[W] grasp success of one variant (``digest`` names what it is) at one pose error."""
+        from wgps.world import World
+
+        key = _digest(self.key, digest, name.endswith("(image blanked)"), offset)
+        hit = None if recorder_path is not None else self.cache.get(key)
+        if hit is not None:
+            return np.array(hit)
+        if self.world is None:
+            self.world = World(self.cfg, num_worlds=len(self.conditions))
+        success = run_trials(self.world, controller, self.conditions, pose_error, self.rng, recorder_path)
+        self.cache.put(key, {"variant": name, "object": self.cfg.scene.object, "offset_m": offset, **self.trial_settings}, success)
+        return success
+
+
 def _label(run: Path) -> str:
     return run.name if run.is_dir() else run.stem
-
-
-def _slug(name: str) -> str:
-    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in name)
 
 
 def write_success_table(rows: list[dict], out: Path) -> str:
@@ -240,11 +310,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-baseline", action="store_true", help="leave out the open-loop planner")
     p.add_argument("--out", type=Path, default=Path("runs/evaluate"))
     p.add_argument("--record", type=Path, default=None, help="USD recordings of the first trial of each policy on each object")
+    p.add_argument("--fresh", action="store_true", help="measure every cell again instead of reusing <out>/cells.json")
     args = p.parse_args(argv)
     if args.trials < 1:
         raise WgpsError("--trials must be >= 1")
     objects = [o.strip() for o in args.objects.split(",") if o.strip()]
     offsets = [float(v) for v in args.pose_error.split(",")] if args.pose_error else []
+    policy_files = [r / "policy.pt" if r.is_dir() else r for r in args.policy]
     policies = [(_label(r), *load_policy(r)) for r in args.policy]
     base_cfg = policies[0][2]
     if overrides:
@@ -255,8 +327,9 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
     from wgps.grasp.planner import GraspError
+    from wgps.recording import recording_path
     from wgps.scene.objects import resolve_object
-    from wgps.world import World
+    from wgps.world import random_conditions
 
     for obj in objects:  # a wrong name or a missing mesh fails before any work
         resolve_object(obj, base_cfg.scene.object_scale, base_cfg.scene.object_mass)
@@ -264,41 +337,46 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(2)
     args.out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(args.seed)
-    conditions = _trial_conditions(args.trials, args.spread, rng)
-    variants = [(name, pol) for name, pol, _ in policies] + ([] if args.no_baseline else [(BASELINE, None)])
+    conditions = random_conditions(args.trials, args.spread, rng)
+    # (name, controller, digest of what it is): the digest keys the cache
+    variants = [(name, pol, _file_digest(path)) for (name, pol, _), path in zip(policies, policy_files)]
+    if not args.no_baseline:
+        variants.append((BASELINE, None, "open-loop planner"))
+    cache = CellCache(args.out / "cells.json", fresh=args.fresh)
+    trial_settings = {"trials": args.trials, "seed": args.seed, "spread_m": args.spread}
     rows, robust = [], []
     t0 = time.perf_counter()
     jobs = len(objects) * len(variants) + len(offsets) * (2 * len(policies) + (0 if args.no_baseline else 1))
     bar = tqdm(total=jobs, desc="evaluating", unit="run")
     for obj in objects:
         ocfg = dataclasses.replace(base_cfg, scene=dataclasses.replace(base_cfg.scene, object=obj))
+        trials = ObjectTrials(ocfg, conditions, cache, trial_settings, rng)
         try:
-            world = World(ocfg, num_worlds=args.trials)
-            world.reset(conditions)
+            for name, pol, digest in variants:
+                rec = recording_path(args.record, name, obj) if args.record else None
+                try:
+                    success = trials.measure(name, digest, pol, None, recorder_path=rec)
+                    rows.append({"policy": name, "object": obj, "successes": int(success.sum()), "trials": args.trials, "note": ""})
+                except GraspError:
+                    raise
+                except WgpsError as exc:
+                    rows.append({"policy": name, "object": obj, "successes": 0, "trials": 0, "note": f"cannot run: {exc}"})
+                bar.update(1)
         except GraspError as exc:
-            rows += [{"policy": v, "object": obj, "successes": 0, "trials": 0, "note": f"cannot grasp: {exc}"} for v, _ in variants]
-            bar.update(len(variants))
+            done = sum(r["object"] == obj for r in rows)
+            rows = [r for r in rows if r["object"] != obj]
+            rows += [{"policy": v, "object": obj, "successes": 0, "trials": 0, "note": f"cannot grasp: {exc}"} for v, _, _ in variants]
+            bar.update(len(variants) - done)
             continue
-        for name, pol in variants:
-            rec = args.record / f"{_slug(name)}_{_slug(Path(obj).stem)}.usda" if args.record else None
-            try:
-                success = run_trials(world, pol, conditions, None, rng, rec)
-                rows.append({"policy": name, "object": obj, "successes": int(success.sum()), "trials": args.trials, "note": ""})
-            except WgpsError as exc:
-                rows.append({"policy": name, "object": obj, "successes": 0, "trials": 0, "note": f"cannot run: {exc}"})
-            bar.update(1)
         if obj == objects[0] and offsets:  # robustness on the first object
             for offset in offsets:
                 err = _pose_errors(args.trials, offset, np.random.default_rng(args.seed + 1000 + int(1e4 * offset)))
-                for name, pol, _ in policies:
-                    for label, ctrl in ((name, pol), (f"{name} (image blanked)", BlindPolicy(pol))):
-                        s = run_trials(world, ctrl, conditions, err, rng)
+                for name, pol, digest in variants:
+                    pairs = [(BASELINE, None)] if pol is None else [(name, pol), (f"{name} (image blanked)", BlindPolicy(pol))]
+                    for label, ctrl in pairs:
+                        s = trials.measure(label, digest, ctrl, offset, err)
                         robust.append({"variant": label, "offset_m": offset, "successes": int(s.sum()), "trials": args.trials})
                         bar.update(1)
-                if not args.no_baseline:
-                    s = run_trials(world, None, conditions, err, rng)
-                    robust.append({"variant": BASELINE, "offset_m": offset, "successes": int(s.sum()), "trials": args.trials})
-                    bar.update(1)
     bar.close()
     table = write_success_table(rows, args.out)
     print(table)
@@ -306,7 +384,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\nrobustness on {objects[0]}:\n" + write_robustness(robust, args.out))
     meta = {"policies": [str(r) for r in args.policy], "objects": objects, "trials": args.trials, "seed": args.seed, "spread_m": args.spread, "pose_errors_m": offsets, "seconds": time.perf_counter() - t0}
     (args.out / "evaluation.json").write_text(json.dumps(meta, indent=1))
-    print(f"wrote {args.out}/success.md, .csv, .png" + (", robustness.*" if robust else "") + f" in {meta['seconds']:.0f} s")
+    print(f"wrote {args.out}/success.md, .csv, .png" + (", robustness.*" if robust else "") + f" in {meta['seconds']:.0f} s"
+          f" ({cache.measured} results measured, {cache.reused} reused from {cache.path})")
     return 0
 
 

@@ -223,13 +223,13 @@ class MDGPSAlgorithm(CStepState):
         With ``recorder_dir``, each object's rollouts are recorded to ``<dir>/<object>.usda``
         (the first world shown).
         """
-        from wgps.recording import Recorder
+        from wgps.recording import Recorder, recording_path
 
         per_object = {}
         for g in self.groups:
             rec = None
             if recorder_dir is not None:
-                rec = g.world.recorder = Recorder(g.world, recorder_dir / f"{_file_name(g.name)}.usda", visible_worlds=1)
+                rec = g.world.recorder = Recorder(g.world, recording_path(recorder_dir, g.name), visible_worlds=1)
             try:
                 self.policy.noise_scale = 0.0
                 s = sample(g.world, self.policy, self._placement(g.cond_of_world), g.cond_of_world, self.rng, render=True)
@@ -258,9 +258,3 @@ class MDGPSAlgorithm(CStepState):
     def load_state_dict(self, s: dict) -> None:
         super().load_state_dict(s)
         self.policy.load_state_dict(s["policy"])
-
-
-def _file_name(name: str) -> str:
-    from pathlib import Path
-
-    return Path(name).stem if ("/" in name or "." in name) else name

@@ -11,6 +11,13 @@ import numpy as np
 from wgps.errors import WgpsError
 
 
+
+def recording_path(folder: Path, *names: str) -> Path:
+    """``folder/<name>_<name>.usda``; a mesh path contributes its file stem, odd characters become ``_``."""
+    parts = [Path(n).stem if ("/" in n or "\\" in n or "." in n) else n for n in names]
+    slug = "_".join("".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in part) for part in parts)
+    return Path(folder) / f"{slug}.usda"
+
 class Recorder:
     """Records one frame per control step of a :class:`~wgps.world.World` to an animated .usda.
 

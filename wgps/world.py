@@ -88,6 +88,14 @@ class GraspOutcome:
     """[W] displacement of the object in the gripper frame from closed to the end [m]."""
 
 
+
+def random_conditions(n: int, spread: float, rng: np.random.Generator) -> np.ndarray:
+    """[n, 3] random placements [dx, dy, yaw]: offsets up to ``spread`` m in x and y, any yaw in [0, pi)."""
+    c = np.zeros((n, 3))
+    c[:, :2] = rng.uniform(-spread, spread, (n, 2))
+    c[:, 2] = rng.uniform(0.0, np.pi, n)
+    return c
+
 class World:
     """W worlds of the grasping task, stepped together in one Newton model.
 

@@ -38,7 +38,7 @@ PLACE_SPREAD = 0.12
 
 def generate_dataset(cfg: WorldConfig, n_images: int, out: Path, batch: int = 50, seed: int = 0, progress: bool = True) -> list[Path]:
     """Render ``n_images`` labelled images into .npz shards (one per object and batch); returns the shards."""
-    from wgps.world import World
+    from wgps.world import World, random_conditions
 
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
@@ -59,10 +59,7 @@ def generate_dataset(cfg: WorldConfig, n_images: int, out: Path, batch: int = 50
         done = 0
         while done < count:
             n = min(W, count - done)
-            cond = np.zeros((W, 3))
-            cond[:, :2] = rng.uniform(-PLACE_SPREAD, PLACE_SPREAD, (W, 2))
-            cond[:, 2] = rng.uniform(0.0, np.pi, W)
-            world.reset(cond)
+            world.reset(random_conditions(W, PLACE_SPREAD, rng))
             q = np.clip(world.initial_q + rng.uniform(-1.0, 1.0, (W, 7)) * ARM_SPREAD, lo, hi)
             world.set_arm(q)
             images = world.render()[:n]
