@@ -81,3 +81,20 @@ def test_too_few_samples(short_samples):
         FittedDynamics().fit(short_samples.take(slice(0, 1)))
     with pytest.raises(DynamicsError, match="the mixture prior needs at least 40"):
         FittedDynamics().fit(short_samples)  # 3 x 5 transitions
+
+
+def test_diverged_tape_steps_take_their_neighbours_jacobian():
+    from wgps.dynamics.analytic import JACOBIAN_LIMIT, repair_diverged_steps
+
+    F = np.stack([np.full((3, 5), float(t)) for t in range(6)])  # step t's Jacobian is all t
+    F[2, 0, 0] = np.nan
+    F[3, 1, 4] = 10 * JACOBIAN_LIMIT
+    F[5, 2, 2] = -np.inf
+    fixed, bad = repair_diverged_steps(F)
+    assert bad.tolist() == [2, 3, 5]
+    assert [fixed[t, 0, 1] for t in range(6)] == [0, 1, 1, 4, 4, 4]  # nearest good step, earlier on a tie
+    assert np.isnan(F[2, 0, 0])  # the input is left alone
+    unchanged, none = repair_diverged_steps(F[:2])
+    assert len(none) == 0 and np.array_equal(unchanged, F[:2])
+    with pytest.raises(DynamicsError, match="every step"):
+        repair_diverged_steps(np.full((2, 3, 5), np.nan))

@@ -20,16 +20,25 @@ without gradients), but is wrong within ~0.05 rad of a joint limit (stiff limit 
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import warp as wp
 
 import newton
 from wgps.config import WorldConfig
 from wgps.dynamics.base import Dynamics, DynamicsError, LinearDynamics, residual_covariance
+from wgps.errors import SimulationError
 from wgps.samples import Samples
 from wgps.world import DQ, DX, World, _actuate, _eef_state
 
 DU = DQ
+
+JACOBIAN_LIMIT = 1e5
+"""Largest believable |entry| of a step Jacobian. In contact the tape's Jacobians reach a few
+hundred; past a few steps of deep finger contact the reverse pass through the stiff contact force
+can diverge (1e11 to inf measured while the forward step stayed finite), and such a step is
+replaced by its nearest believable neighbour in time."""
 
 
 @wp.kernel
@@ -49,6 +58,22 @@ def _gather_joint_state(
 def _seed_row(row: int, grad: wp.array2d[float]):
     w = wp.tid()
     grad[w, row] = 1.0
+
+
+def repair_diverged_steps(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(F, bad): F [T-1, dX, dX+dU] with each diverged step (non-finite, or above JACOBIAN_LIMIT) replaced
+    by the nearest good step in time, and the indices [K] of the replaced steps."""
+    with np.errstate(invalid="ignore"):
+        good = np.isfinite(F).all(axis=(1, 2)) & (np.nan_to_num(np.abs(F), nan=np.inf).max(axis=(1, 2), initial=0.0) <= JACOBIAN_LIMIT)
+    bad = np.flatnonzero(~good)
+    if len(bad) == 0:
+        return F, bad
+    if len(bad) == len(F):
+        raise DynamicsError("every step's Jacobian from the tape diverged (non-finite or above JACOBIAN_LIMIT)")
+    ok = np.flatnonzero(good)
+    F = F.copy()
+    F[bad] = F[ok[np.abs(bad[:, None] - ok[None, :]).argmin(axis=1)]]
+    return F, bad
 
 
 class StepLinearizer:
@@ -262,6 +287,8 @@ class AnalyticDynamics(Dynamics):
         self.cfg = cfg
         self.linearizer = StepLinearizer(cfg, horizon - 1, mode=mode, fd_eps=fd_eps)
         self.covar_floor = covar_floor
+        self.repaired_steps = 0
+        """How many diverged step Jacobians were replaced by a neighbour's, over all fits."""
         self.conditions = np.asarray(cfg.scene.conditions, dtype=np.float64)
 
     def linearize_mean(self, samples: Samples) -> tuple[np.ndarray, np.ndarray]:
@@ -276,6 +303,12 @@ class AnalyticDynamics(Dynamics):
             raise DynamicsError(f"analytic dynamics was built for T = {self.linearizer.P + 1}, samples have T = {T}")
         xbar, ubar = samples.x.mean(axis=0), samples.u.mean(axis=0)
         x_next, F = self.linearizer.linearize(xbar[:-1], ubar[:-1], self.conditions[int(cond[0]) % len(self.conditions)])
+        if not np.isfinite(x_next).all():
+            raise SimulationError("the simulation produced non-finite states while linearising the mean trajectory")
+        F, bad = repair_diverged_steps(F)
+        if len(bad):
+            self.repaired_steps += len(bad)
+            print(f"note: analytic dynamics: the tape's Jacobian diverged at t = {bad.tolist()}; using the nearest step's", file=sys.stderr)
         Fm = np.concatenate([F, F[-1:]], axis=0)
         xu = np.concatenate([xbar, ubar], axis=1)
         fv = np.zeros((T, samples.dX))
