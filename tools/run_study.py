@@ -9,7 +9,10 @@
    random placements each -> ``<out>/success.{md,csv,png}``.
 3. Robustness: every policy, blind and sighted, and the planner, with the given object position
    wrong by 0-5 cm (on the first object) -> ``<out>/robustness.{md,csv,png}``.
-Writes ``<out>/README.md``: the commit, the configs, the commands and the wall time.
+Every measured cell is kept in ``<out>/cells.json`` (see ``wgps.evaluate``): a rerun after a kill,
+or after training more sets, measures only what is new. Writes ``<out>/README.md``: the commits
+the policies were trained at, the configs, the commands and the wall time; a hand-written
+``<out>/DISCUSSION.md``, if present, is linked and left alone.
 """
 
 from __future__ import annotations
@@ -70,14 +73,18 @@ def main() -> int:
         "",
         "## Training (each policy on its own training placements, noise-free)",
         "",
-        "| set | grasp success | final eef distance [cm] | training time [min] |",
-        "|---|---|---|---|",
+        "| set | grasp success | per object | final eef distance [cm] | samples | training time [min] | code |",
+        "|---|---|---|---|---|---|---|",
     ]
     for s, r in results.items():
         f = r["final_policy"]
-        lines.append(f"| {s} | {f['grasp_success']:.0%} | {100 * f['final_eef_distance_m']:.2f} | {r['seconds']['iterations'] / 60:.1f} |")
+        per = ", ".join(f"{o} {v['grasp_success']:.0%}" for o, v in f["per_object"].items())
+        minutes = r["seconds"]["iterations"] / 60
+        lines.append(f"| {s} | {f['grasp_success']:.0%} | {per} | {100 * f['final_eef_distance_m']:.2f} | {r['samples_used']} | {minutes:.1f} | `{r['code']}` |")
     lines += ["", "## Generalisation", "", (args.out / "success.md").read_text(), "![success](success.png)", ""]
     lines += ["## Robustness", "", (args.out / "robustness.md").read_text(), "![robustness](robustness.png)", ""]
+    if (args.out / "DISCUSSION.md").is_file():
+        lines += ["## Discussion", "", "How these results compare with the study's, and why: [DISCUSSION.md](DISCUSSION.md).", ""]
     (args.out / "README.md").write_text("\n".join(lines))
     print(f"wrote {args.out}/README.md ({seconds['total'] / 60:.0f} min)")
     return 0
