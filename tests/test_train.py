@@ -102,3 +102,13 @@ def test_mdgps_smoke_resume_and_policy(tmp_path):
     final = result["final_policy"]["per_object"]["cylinder"]
     assert final["rollouts"] == 2 and 0.0 < final["final_eef_distance_m"] < 0.5  # the policy ran in the world
     assert set(result["seconds"]) >= {"sample", "grasp", "dynamics", "sstep", "iterations"}
+
+
+def test_code_segments_name_the_code_of_each_stretch_of_iterations():
+    from wgps.train import code_segments
+
+    rows = [{"iteration": i, "code": c} for i, c in enumerate(["a1", "a1", "b2", "b2", "b2"])]
+    assert code_segments(rows, "b2") == "a1 (iterations 0-1), b2 (2-4)"
+    assert code_segments(rows[2:], "b2") == "b2"
+    assert code_segments([{"iteration": 0}, {"iteration": 1, "code": "b2"}], "b2") == "unknown (iterations 0-0), b2 (1-1)"
+    assert code_segments([], "c3") == "c3"

@@ -65,6 +65,25 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
+def code_segments(rows: list[dict], current: str) -> str:
+    """The code versions that ran the iterations, e.g. ``"abc1234 (iterations 0-5), def5678 (6-17)"``.
+
+    Rows from before iterations recorded their code carry none; they count as ``unknown``.
+    """
+    if not rows:
+        return current
+    runs: list[list] = []
+    for r in rows:
+        c = r.get("code") or "unknown"
+        if runs and runs[-1][0] == c:
+            runs[-1][2] = r["iteration"]
+        else:
+            runs.append([c, r["iteration"], r["iteration"]])
+    if len(runs) == 1:
+        return runs[0][0]
+    return ", ".join(f"{c} ({'iterations ' if k == 0 else ''}{a}-{b})" for k, (c, a, b) in enumerate(runs))
+
+
 def plot_metrics(rows: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -135,6 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or Path("runs") / name
     cfg_dict = to_dict(cfg)
     checkpoint = prepare_run(out, cfg_dict, args.resume)
+    code = code_version()  # of this process: a resumed run may span several
 
     from tqdm import tqdm
 
@@ -167,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
     bar = tqdm(range(start, cfg.algorithm.iterations), desc=f"{name} ({cfg.dynamics.kind})", unit="itr", initial=start, total=cfg.algorithm.iterations)
     for itr in bar:
         stats = algo.iteration(itr)
-        row = dataclasses.asdict(stats)
+        row = {**dataclasses.asdict(stats), "code": code}
         rows.append(row)
         fields = list(row)
         with open(out / "metrics.csv", "w", newline="") as f:
@@ -177,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         plot_metrics(rows, out / "metrics.png")
         atomic_write_bytes(
             out / "checkpoint.pkl",
-            pickle.dumps({"iteration": itr, "rows": rows, "algorithm": algo.state_dict(), "code": code_version()}),
+            pickle.dumps({"iteration": itr, "rows": rows, "algorithm": algo.state_dict(), "code": code}),
         )
         bar.set_postfix(cost=f"{stats.mean_cost:.1f}", dist=f"{100 * stats.final_eef_distance_m:.2f}cm", grasp=f"{stats.grasp_success:.0%}")
         if args.stop_after is not None and itr + 1 >= args.stop_after:
@@ -198,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
         "final_noise_free": final_mean,
         "train_seconds": float(sum(r["t_total"] for r in rows)),
         "eval_seconds": time.perf_counter() - t0,
-        "code": code_version(),
+        "code": code_segments(rows, code),
     }
     (out / "result.json").write_text(json.dumps(result, indent=1))
     print(
@@ -216,7 +236,7 @@ def _finish_mdgps(algo, cfg, cfg_dict: dict, config_path: str, rows: list[dict],
     import torch
 
     buf = io.BytesIO()
-    torch.save({"policy": algo.policy.state_dict(), "config": cfg_dict, "code": code_version()}, buf)
+    torch.save({"policy": algo.policy.state_dict(), "config": cfg_dict, "code": code_segments(rows, code_version())}, buf)
     atomic_write_bytes(out / "policy.pt", buf.getvalue())
     t0 = time.perf_counter()
     final = algo.evaluate(recorder_dir=out / "recordings")
@@ -228,8 +248,8 @@ def _finish_mdgps(algo, cfg, cfg_dict: dict, config_path: str, rows: list[dict],
         "samples_used": algo.samples_used,
         "final_policy": final,
         "sstep_loss_last": rows[-1]["sstep_loss"],
+        "code": code_segments(rows, code_version()),
         "seconds": {**setup_seconds, **{p[2:]: float(sum(r[p] for r in rows)) for p in phases}, "iterations": float(sum(r["t_total"] for r in rows)), "evaluation": time.perf_counter() - t0},
-        "code": code_version(),
     }
     (out / "result.json").write_text(json.dumps(result, indent=1))
     per = ", ".join(f"{name} {v['grasp_success']:.0%} ({100 * v['final_eef_distance_m']:.1f} cm)" for name, v in final["per_object"].items())
