@@ -53,6 +53,11 @@ def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
+def policy_file(run: Path) -> Path:
+    """A training run folder's policy.pt, or the file itself."""
+    return run / "policy.pt" if run.is_dir() else run
+
+
 def load_policy(run: Path):
     """(GaussianPolicy, WorldConfig) from a training run folder's policy.pt."""
     import torch
@@ -60,7 +65,7 @@ def load_policy(run: Path):
     from wgps.policy.networks import PolicyNet
     from wgps.policy.policy import GaussianPolicy
 
-    path = run / "policy.pt" if run.is_dir() else run
+    path = policy_file(run)
     if not path.is_file():
         raise WgpsError(f"no trained policy at {path} (train one with python -m wgps.train)")
     try:
@@ -316,7 +321,6 @@ def main(argv: list[str] | None = None) -> int:
         raise WgpsError("--trials must be >= 1")
     objects = [o.strip() for o in args.objects.split(",") if o.strip()]
     offsets = [float(v) for v in args.pose_error.split(",")] if args.pose_error else []
-    policy_files = [r / "policy.pt" if r.is_dir() else r for r in args.policy]
     policies = [(_label(r), *load_policy(r)) for r in args.policy]
     base_cfg = policies[0][2]
     if overrides:
@@ -339,7 +343,7 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(args.seed)
     conditions = random_conditions(args.trials, args.spread, rng)
     # (name, controller, digest of what it is): the digest keys the cache
-    variants = [(name, pol, _file_digest(path)) for (name, pol, _), path in zip(policies, policy_files)]
+    variants = [(name, pol, _file_digest(policy_file(run))) for (name, pol, _), run in zip(policies, args.policy)]
     if not args.no_baseline:
         variants.append((BASELINE, None, "open-loop planner"))
     cache = CellCache(args.out / "cells.json", fresh=args.fresh)

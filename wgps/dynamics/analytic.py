@@ -63,8 +63,7 @@ def _seed_row(row: int, grad: wp.array2d[float]):
 def repair_diverged_steps(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(F, bad): F [T-1, dX, dX+dU] with each diverged step (non-finite, or above JACOBIAN_LIMIT) replaced
     by the nearest good step in time, and the indices [K] of the replaced steps."""
-    with np.errstate(invalid="ignore"):
-        good = np.isfinite(F).all(axis=(1, 2)) & (np.nan_to_num(np.abs(F), nan=np.inf).max(axis=(1, 2), initial=0.0) <= JACOBIAN_LIMIT)
+    good = np.abs(F).max(axis=(1, 2)) <= JACOBIAN_LIMIT  # a NaN propagates through max and compares False
     bad = np.flatnonzero(~good)
     if len(bad) == 0:
         return F, bad
