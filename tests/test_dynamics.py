@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import make_world
-from wgps.dynamics.base import DynamicsError, LinearDynamics
+
 from wgps.config import DynamicsConfig
+from wgps.dynamics.base import DynamicsError, LinearDynamics
 from wgps.dynamics.fitted import FittedDynamics
 from wgps.samples import Samples
 
@@ -27,16 +27,15 @@ def short_samples():
 
 
 def test_tape_jacobian_matches_central_differences(short_samples):
-    from wgps.config import WorldConfig, load_config
     from wgps.dynamics.analytic import StepLinearizer
 
-    cfg = load_config(WorldConfig)
+    world = make_world(1)
     x, u = short_samples.x[0, :-1], short_samples.u[0, :-1]
-    x_next, F = StepLinearizer(cfg, T - 1, "tape").linearize(x, u, np.zeros(3))
+    x_next, F = StepLinearizer(world, T - 1, "tape").linearize(x, u, np.zeros(3))
     assert np.abs(x_next - short_samples.x[0, 1:]).max() < 5e-3  # same step as the world's
     eps = 3e-3
-    _, Fp = StepLinearizer(cfg, T - 1, "fd", fd_eps=eps).linearize(x, u, np.zeros(3))
-    _, Fn = StepLinearizer(cfg, T - 1, "fd", fd_eps=-eps).linearize(x, u, np.zeros(3))
+    _, Fp = StepLinearizer(world, T - 1, "fd", fd_eps=eps).linearize(x, u, np.zeros(3))
+    _, Fn = StepLinearizer(world, T - 1, "fd", fd_eps=-eps).linearize(x, u, np.zeros(3))
     Fc = 0.5 * (Fp + Fn)
     cols = list(range(14)) + list(range(32, 39))
     err = np.abs(F[:, :, cols] - Fc[:, :, cols]).max() / np.abs(Fc[:, :, cols]).max()
@@ -69,7 +68,7 @@ def test_interface_shapes(kind, short_samples):
     from wgps.dynamics import make_dynamics
 
     cfg = load_config(WorldConfig, None, [f"dynamics.kind={kind}", "dynamics.min_samples_per_cluster=5"])
-    dyn = make_dynamics(cfg, T).fit(short_samples)
+    dyn = make_dynamics(cfg, make_world(1), T).fit(short_samples)
     assert isinstance(dyn, LinearDynamics)
     assert dyn.Fm.shape == (T, 32, 39) and dyn.fv.shape == (T, 32) and dyn.dyn_covar.shape == (T, 32, 32)
     assert dyn.Fm.dtype == dyn.fv.dtype == dyn.dyn_covar.dtype == np.float64

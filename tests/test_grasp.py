@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import make_world
+
 from wgps.grasp.planner import GraspError, plan_grasp
 from wgps.grasp.scripted import scripted_grasp
 from wgps.scene.robot import GripperGeometry

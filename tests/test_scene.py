@@ -58,7 +58,7 @@ def test_missing_and_broken_inputs(tmp_path):
     with pytest.raises(scene_stage.SceneError, match="not found"):
         scene_stage.load_task(SceneConfig(stage=str(tmp_path / "none.usda")))
     broken = tmp_path / "broken.usda"
-    broken.write_text("#usda 1.0\ndef Xform \"World\" {\n  this is not usd\n")
+    broken.write_text('#usda 1.0\ndef Xform "World" {\n  this is not usd\n')
     with pytest.raises(scene_stage.SceneError, match="broken.usda"):
         scene_stage.load_task(SceneConfig(stage=str(broken)))
 
@@ -79,13 +79,23 @@ def test_validate_lists_each_problem(tmp_path):
     problems = scene_stage.validate_stage(Usd.Stage.Open(str(path)))
     assert any("camera" in p for p in problems)
     assert any("robot URDF not found" in p for p in problems)
-    r = subprocess.run([sys.executable, "tools/inspect_scene.py", str(path), "--validate"], cwd=PROJECT_ROOT, capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "tools/inspect_scene.py", str(path), "--validate"],
+        cwd=PROJECT_ROOT,
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 1
     assert "invalid: no camera" in r.stdout and "Traceback" not in r.stderr
 
 
 def test_inspect_missing_file_is_one_line():
-    r = subprocess.run([sys.executable, "tools/inspect_scene.py", "no_such_scene.usda"], cwd=PROJECT_ROOT, capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "tools/inspect_scene.py", "no_such_scene.usda"],
+        cwd=PROJECT_ROOT,
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 2
     errors = [line for line in r.stderr.splitlines() if line.startswith("error:")]
     assert errors == [f"error: USD stage not found: {PROJECT_ROOT / 'no_such_scene.usda'}"]
@@ -110,7 +120,18 @@ def test_inspect_json_render_record(tmp_path):
 
     png, usda = tmp_path / "view.png", tmp_path / "roll.usda"
     r = subprocess.run(
-        [sys.executable, "tools/inspect_scene.py", str(TASK), "--json", "--render", str(png), "--record", str(usda), "--steps", "3"],
+        [
+            sys.executable,
+            "tools/inspect_scene.py",
+            str(TASK),
+            "--json",
+            "--render",
+            str(png),
+            "--record",
+            str(usda),
+            "--steps",
+            "3",
+        ],
         cwd=PROJECT_ROOT,
         capture_output=True,
         text=True,
@@ -131,6 +152,11 @@ def test_object_too_large_is_one_line(tmp_path):
 
     big = tmp_path / "crate.stl"
     trimesh.creation.box(extents=(0.15, 0.12, 0.05)).export(big)
-    r = subprocess.run([sys.executable, "tools/inspect_scene.py", str(TASK), "--object", str(big)], cwd=PROJECT_ROOT, capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "tools/inspect_scene.py", str(TASK), "--object", str(big)],
+        cwd=PROJECT_ROOT,
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 2
     assert "error: object is too large for the gripper" in r.stderr and "Traceback" not in r.stderr

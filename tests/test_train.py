@@ -10,12 +10,22 @@ import sys
 from wgps.config import PROJECT_ROOT
 
 TINY = [
-    "--config", "configs/trajopt_cylinder.toml",
-    "--sim.horizon", "10",
-    "--scene.conditions", "[[0.0, 0.0, 0.0]]",
-    "--algorithm.iterations", "1",
-    "--algorithm.samples_per_condition", "2",
-    "--grasp.close_steps", "2", "--grasp.return_steps", "2", "--grasp.hold_steps", "1",
+    "--config",
+    "configs/trajopt_cylinder.toml",
+    "--sim.horizon",
+    "10",
+    "--scene.conditions",
+    "[[0.0, 0.0, 0.0]]",
+    "--algorithm.iterations",
+    "1",
+    "--algorithm.samples_per_condition",
+    "2",
+    "--grasp.close_steps",
+    "2",
+    "--grasp.return_steps",
+    "2",
+    "--grasp.hold_steps",
+    "1",
 ]
 
 
@@ -46,15 +56,36 @@ def test_bad_config_key_is_one_line(tmp_path):
 
 def tiny_mdgps(vision_dir) -> list[str]:
     return [
-        "--config", "configs/mdgps_cylinder.toml",
-        "--sim.horizon", "10",
-        "--scene.conditions", "[[0.0, 0.0, 0.0]]",
-        "--algorithm.iterations", "2",
-        "--algorithm.frozen_conv_iterations", "1",  # both S-step phases run
-        "--algorithm.samples_per_condition", "2",
-        "--policy.sstep_iterations", "10", "--policy.full_sstep_iterations", "2", "--policy.batch_size", "8",
-        "--vision.images", "6", "--vision.epochs", "1", "--vision.dir", str(vision_dir),
-        "--grasp.close_steps", "2", "--grasp.return_steps", "2", "--grasp.hold_steps", "1",
+        "--config",
+        "configs/mdgps_cylinder.toml",
+        "--sim.horizon",
+        "10",
+        "--scene.conditions",
+        "[[0.0, 0.0, 0.0]]",
+        "--algorithm.iterations",
+        "2",
+        "--algorithm.frozen_conv_iterations",
+        "1",  # both S-step phases run
+        "--algorithm.samples_per_condition",
+        "2",
+        "--policy.sstep_iterations",
+        "10",
+        "--policy.full_sstep_iterations",
+        "2",
+        "--policy.batch_size",
+        "8",
+        "--vision.images",
+        "6",
+        "--vision.epochs",
+        "1",
+        "--vision.dir",
+        str(vision_dir),
+        "--grasp.close_steps",
+        "2",
+        "--grasp.return_steps",
+        "2",
+        "--grasp.hold_steps",
+        "1",
     ]
 
 
@@ -92,7 +123,14 @@ def test_mdgps_smoke_resume_and_policy(tmp_path):
     keys = ("mean_cost", "final_eef_distance_m", "kl", "sstep_loss", "sampled_from", "conv_trained")
     full, split = _resume_equals_uninterrupted(tmp_path, tiny_mdgps(tmp_path / "vision"), keys)
     assert [r[-1] for r in _rows(full, keys)] == ["False", "True"]  # frozen conv, then full training
-    for name in ("metrics.csv", "metrics.png", "checkpoint.pkl", "result.json", "policy.pt", "recordings/cylinder.usda"):
+    for name in (
+        "metrics.csv",
+        "metrics.png",
+        "checkpoint.pkl",
+        "result.json",
+        "policy.pt",
+        "recordings/cylinder.usda",
+    ):
         assert (full / name).is_file(), name
     a, b = (torch.load(p / "policy.pt", weights_only=False) for p in (full, split))
     assert a["config"]["algorithm"]["mode"] == "mdgps" and a["code"]
@@ -110,5 +148,7 @@ def test_code_segments_name_the_code_of_each_stretch_of_iterations():
     rows = [{"iteration": i, "code": c} for i, c in enumerate(["a1", "a1", "b2", "b2", "b2"])]
     assert code_segments(rows, "b2") == "a1 (iterations 0-1), b2 (2-4)"
     assert code_segments(rows[2:], "b2") == "b2"
-    assert code_segments([{"iteration": 0}, {"iteration": 1, "code": "b2"}], "b2") == "unknown (iterations 0-0), b2 (1-1)"
+    assert (
+        code_segments([{"iteration": 0}, {"iteration": 1, "code": "b2"}], "b2") == "unknown (iterations 0-0), b2 (1-1)"
+    )
     assert code_segments([], "c3") == "c3"

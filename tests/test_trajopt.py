@@ -48,7 +48,9 @@ def test_kl_constraint_met(step_mult):
     T, dX, dU = 8, 4, 2
     _, _, _, _, info = linear_problem(T, dX, dU, seed=1)
     rng = np.random.default_rng(2)
-    ref = LinearGaussianController(0.1 * rng.normal(size=(T, dU, dX)), rng.normal(size=(T, dU)), np.tile(np.eye(dU), (T, 1, 1)))
+    ref = LinearGaussianController(
+        0.1 * rng.normal(size=(T, dU, dX)), rng.normal(size=(T, dU)), np.tile(np.eye(dU), (T, 1, 1))
+    )
     cfg = TrajOptConfig(kl_step=0.05)
     ctrl, eta, kl, eps = update(info, ref, step_mult, cfg)
     assert abs(kl - eps) < 0.1 * eps

@@ -33,4 +33,6 @@ def test_conv1_init_checks_shape(tmp_path):
     with pytest.raises(WgpsError, match="expected"):
         train_vision(images, np.zeros((4, 18), dtype=np.float32), epochs=1, conv1_init=bad, progress=False)
     with pytest.raises(WgpsError, match="not found"):
-        train_vision(images, np.zeros((4, 18), dtype=np.float32), epochs=1, conv1_init=tmp_path / "none.pt", progress=False)
+        train_vision(
+            images, np.zeros((4, 18), dtype=np.float32), epochs=1, conv1_init=tmp_path / "none.pt", progress=False
+        )

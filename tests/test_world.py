@@ -6,8 +6,8 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
-
 from conftest import make_world
+
 from wgps.errors import SimulationError, WgpsError
 from wgps.scene.robot import ARM_JOINTS, find_package_urdf
 
@@ -23,7 +23,11 @@ def test_model_matches_urdf(cylinder_world):
         assert lower[i] == pytest.approx(float(limits[name]["lower"]), abs=1e-5)
         assert upper[i] == pytest.approx(float(limits[name]["upper"]), abs=1e-5)
         assert effort[i] == pytest.approx(float(limits[name]["effort"]))
-    masses = {link.get("name"): float(link.find("inertial/mass").get("value")) for link in urdf.findall("link") if link.find("inertial/mass") is not None}
+    masses = {
+        link.get("name"): float(link.find("inertial/mass").get("value"))
+        for link in urdf.findall("link")
+        if link.find("inertial/mass") is not None
+    }
     labels = [label.split("/")[-1] for label in w.model.body_label]
     body_mass = w.model.body_mass.numpy()
     assert body_mass[labels.index("right_upper_shoulder")] == pytest.approx(masses["right_upper_shoulder"], rel=1e-5)

@@ -22,8 +22,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from wgps.config import WorldConfig, load_config, split_cli_overrides  # noqa: E402
-from wgps.errors import cli_main  # noqa: E402
+from wgps.config import WorldConfig, load_config, split_cli_overrides
+from wgps.errors import cli_main
 
 COLS = list(range(14)) + list(range(32, 39))
 
@@ -66,17 +66,21 @@ def main(argv: list[str] | None = None) -> int:
     x, u, cond = samples.x[0, :-1], samples.u[0, :-1], np.zeros(3)
     res = {"horizon": T, "substeps": cfg.sim.substeps, "device": cfg.sim.device}
 
-    tape = StepLinearizer(cfg, T - 1, "tape")
+    tape = StepLinearizer(world, T - 1, "tape")
     res["tape_batched_s"], (_, J_tape) = timed(lambda: tape.linearize(x, u, cond))
     print(f"tape, batched ({T - 1} worlds):        {res['tape_batched_s']:.3f} s", file=log, flush=True)
-    fd = StepLinearizer(cfg, T - 1, "fd", fd_eps=1e-3)
+    fd = StepLinearizer(world, T - 1, "fd", fd_eps=1e-3)
     res["fd_batched_s"], (_, J_fd) = timed(lambda: fd.linearize(x, u, cond))
     print(f"fd one-sided, batched ({22 * (T - 1)} worlds): {res['fd_batched_s']:.3f} s", file=log, flush=True)
     k = args.unbatched_steps
-    single = StepLinearizer(cfg, 1, "tape")
+    single = StepLinearizer(world, 1, "tape")
     t_single, _ = timed(lambda: [single.linearize(x[t : t + 1], u[t : t + 1], cond) for t in range(k)], repeats=1)
     res["tape_unbatched_s"] = t_single / k * (T - 1)
-    print(f"tape, unbatched (1 world x {T - 1}):     {res['tape_unbatched_s']:.3f} s (timed on {k} steps)", file=log, flush=True)
+    print(
+        f"tape, unbatched (1 world x {T - 1}):     {res['tape_unbatched_s']:.3f} s (timed on {k} steps)",
+        file=log,
+        flush=True,
+    )
     fitted = FittedDynamics()
     t0 = time.perf_counter()
     fitted.fit(samples)
@@ -84,8 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"fitted (GMM prior, 20 trajectories):  {res['fitted_20_s']:.3f} s", file=log, flush=True)
 
     eps = 3e-3
-    _, Jp = StepLinearizer(cfg, T - 1, "fd", fd_eps=eps).linearize(x, u, cond)
-    _, Jn = StepLinearizer(cfg, T - 1, "fd", fd_eps=-eps).linearize(x, u, cond)
+    _, Jp = StepLinearizer(world, T - 1, "fd", fd_eps=eps).linearize(x, u, cond)
+    _, Jn = StepLinearizer(world, T - 1, "fd", fd_eps=-eps).linearize(x, u, cond)
     Jc = 0.5 * (Jp + Jn)
     # Central differences are no reference within ~0.05 rad of a joint limit (stiff limit penalty):
     # compare on the steps clear of the limits, and say how many were not.
@@ -97,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     res["fd_error"] = err(J_fd[clear], Jc[clear])
     print(
         f"error vs central differences ({res['steps_compared']} steps clear of joint limits, "
-        f"{res['steps_near_limits']} near them left out): tape {res['tape_error']:.2e}, fd one-sided {res['fd_error']:.2e}",
+        f"{res['steps_near_limits']} near them left out): tape {res['tape_error']:.2e}, fd one-sided "
+        f"{res['fd_error']:.2e}",
         file=log,
     )
     if args.json:

@@ -36,9 +36,17 @@ def from_run(run: Path) -> dict:
     with open(run / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     result = json.loads((run / "result.json").read_text()) if (run / "result.json").is_file() else {}
-    kinds = {"frozen conv": [r for r in rows if r["conv_trained"] == "False"], "full training": [r for r in rows if r["conv_trained"] == "True"]}
+    kinds = {
+        "frozen conv": [r for r in rows if r["conv_trained"] == "False"],
+        "full training": [r for r in rows if r["conv_trained"] == "True"],
+    }
     per_iteration = {k: {p: sum(float(r[p]) for r in v) / len(v) for p in PHASES} for k, v in kinds.items() if v}
-    return {"run": str(run), "iterations": len(rows), "per_iteration_mean_s": per_iteration, "seconds": result.get("seconds", {})}
+    return {
+        "run": str(run),
+        "iterations": len(rows),
+        "per_iteration_mean_s": per_iteration,
+        "seconds": result.get("seconds", {}),
+    }
 
 
 def measure(config: str, overrides: list[str]) -> dict:
@@ -62,10 +70,13 @@ def measure(config: str, overrides: list[str]) -> dict:
     full = algo.iteration(max(2, a.frozen_conv_iterations))  # an index past the frozen ones: the whole network trains
     with tempfile.TemporaryDirectory() as tmp:
         t2 = time.perf_counter()
-        algo.evaluate(recorder_dir=Path(tmp))
+        algo.evaluate(recording_dir=Path(tmp))
         eval_s = time.perf_counter() - t2
     n_full = a.iterations - a.frozen_conv_iterations
-    per = {name: {p: getattr(st, p) for p in PHASES} for name, st in (("first", first), ("frozen conv", frozen), ("full training", full))}
+    per = {
+        name: {p: getattr(st, p) for p in PHASES}
+        for name, st in (("first", first), ("frozen conv", frozen), ("full training", full))
+    }
     n_frozen = max(0, a.frozen_conv_iterations - 1)
     total = vision_s + build_s + first.t_total + n_frozen * frozen.t_total + n_full * full.t_total + eval_s
     return {
@@ -99,7 +110,8 @@ def main() -> int:
         print("\nwhole run [s]: " + ", ".join(f"{k} {v:.0f}" for k, v in out["seconds"].items()))
     else:
         print(
-            f"\nvision {out['vision_s']:.0f} s, worlds {out['world_build_s']:.0f} s, evaluation {out['evaluation_s']:.0f} s; "
+            f"\nvision {out['vision_s']:.0f} s, worlds {out['world_build_s']:.0f} s, evaluation "
+            f"{out['evaluation_s']:.0f} s; "
             f"schedule {out['schedule']}: estimated {out['estimated_total_s'] / 60:.1f} min in all"
         )
     return 0

@@ -18,8 +18,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from wgps.config import WorldConfig, load_config, split_cli_overrides  # noqa: E402
-from wgps.errors import cli_main  # noqa: E402
+from wgps.config import WorldConfig, load_config, split_cli_overrides
+from wgps.errors import cli_main
 
 
 def bench_steps(cfg, worlds: int, steps: int) -> dict:
@@ -65,13 +65,19 @@ def main(argv: list[str] | None = None) -> int:
             render_world = world
         result["batches"].append(r)
         if not args.json:
-            print(f"{w:>5} worlds: {r['ms_per_control_step']:8.1f} ms per control step, {r['world_steps_per_s']:8.0f} world-steps/s", flush=True)
+            print(
+                f"{w:>5} worlds: {r['ms_per_control_step']:8.1f} ms per control step, "
+                f"{r['world_steps_per_s']:8.0f} world-steps/s",
+                flush=True,
+            )
     result["ms_per_image"] = bench_render(render_world, 3)
     result["image_worlds"] = render_world.num_worlds
     if args.json:
         print(json.dumps(result))
     else:
-        print(f"rendering: {result['ms_per_image']:.1f} ms per 150x150 image ({render_world.num_worlds} views per call)")
+        print(
+            f"rendering: {result['ms_per_image']:.1f} ms per 150x150 image ({render_world.num_worlds} views per call)"
+        )
     return 0
 
 

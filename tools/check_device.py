@@ -19,8 +19,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from wgps.config import WorldConfig, load_config  # noqa: E402
-from wgps.errors import cli_main  # noqa: E402
+from wgps.config import WorldConfig, load_config
+from wgps.errors import cli_main
 
 
 @cli_main
@@ -48,14 +48,16 @@ def main(argv: list[str] | None = None) -> int:
     img = world.render()
     out["image_shape"] = list(img.shape)
     ok &= img.shape[1:] == (150, 150, 3) and img.std() > 1.0
-    grasp_cfg = load_config(WorldConfig, None, [f"sim.device={args.device}", "scene.conditions=[[0,0,0],[0.03,-0.03,0.7]]"])
+    grasp_cfg = load_config(
+        WorldConfig, None, [f"sim.device={args.device}", "scene.conditions=[[0,0,0],[0.03,-0.03,0.7]]"]
+    )
     g = scripted_grasp(World(grasp_cfg, num_worlds=2))
     out["grasp_success"] = g.success.tolist()
     ok &= bool(g.success.all())
     xs, us = x[:1].repeat(5, 0), rng.normal(0, 2, (5, 7))
-    _, J = StepLinearizer(cfg, 5, "tape").linearize(xs, us, np.zeros(3))
-    _, Jp = StepLinearizer(cfg, 5, "fd", fd_eps=3e-3).linearize(xs, us, np.zeros(3))
-    _, Jn = StepLinearizer(cfg, 5, "fd", fd_eps=-3e-3).linearize(xs, us, np.zeros(3))
+    _, J = StepLinearizer(world, 5, "tape").linearize(xs, us, np.zeros(3))
+    _, Jp = StepLinearizer(world, 5, "fd", fd_eps=3e-3).linearize(xs, us, np.zeros(3))
+    _, Jn = StepLinearizer(world, 5, "fd", fd_eps=-3e-3).linearize(xs, us, np.zeros(3))
     cols = list(range(14)) + list(range(32, 39))
     Jc = 0.5 * (Jp + Jn)
     out["tape_error"] = float(np.abs(J[:, :, cols] - Jc[:, :, cols]).max() / np.abs(Jc[:, :, cols]).max())

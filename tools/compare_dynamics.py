@@ -31,8 +31,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from wgps.config import WorldConfig, load_config, split_cli_overrides  # noqa: E402
-from wgps.errors import cli_main  # noqa: E402
+from wgps.config import WorldConfig, load_config, split_cli_overrides
+from wgps.errors import cli_main
 
 MODES = ("analytic", "analytic-fd", "fitted", "analytic+fitted")
 
@@ -74,19 +74,19 @@ def draw_samples(cfg, n: int, T: int, seed: int):
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
     samples = sample(world, ctrl, cond, np.zeros(n, dtype=int), rng, progress=True)
-    return samples, time.perf_counter() - t0
+    return samples, time.perf_counter() - t0, world
 
 
-def make_mode(mode: str, cfg, T: int):
+def make_mode(mode: str, cfg, world, T: int):
     from dataclasses import replace
 
-    from wgps.dynamics import make_dynamics
+    from wgps import make_dynamics
 
     if mode == "analytic-fd":
         cfg = replace(cfg, dynamics=replace(cfg.dynamics, kind="analytic", analytic_mode="fd"))
     else:
         cfg = replace(cfg, dynamics=replace(cfg.dynamics, kind=mode, analytic_mode="tape"))
-    return make_dynamics(cfg, T)
+    return make_dynamics(cfg, world, T)
 
 
 def plot(rows: list[dict], path: Path) -> None:
@@ -137,17 +137,17 @@ def main(argv: list[str] | None = None) -> int:
     modes = args.modes.split(",")
     log = sys.stderr if args.json else sys.stdout
 
-    samples, t_sample = draw_samples(cfg, n_max + n_test, T, cfg.seed)
+    samples, t_sample, world = draw_samples(cfg, n_max + n_test, T, cfg.seed)
     train, test = samples.take(slice(0, n_max)), samples.take(slice(n_max, n_max + n_test))
     print(f"sampled {samples.N} trajectories of {T} steps in {t_sample:.1f} s", file=log)
     rows = []
     for mode in modes:
-        dyn = make_mode(mode, cfg, T)
+        dyn = make_mode(mode, cfg, world, T)
         for n in counts:
             if mode in ("analytic", "analytic-fd") and n != counts[0] and n != counts[-1]:
                 continue  # the analytic fit barely depends on N: its mean and its noise estimate
             if mode.startswith("fitted"):
-                dyn = make_mode(mode, cfg, T)  # a fresh buffer for each N
+                dyn = make_mode(mode, cfg, world, T)  # a fresh buffer for each N
             t0 = time.perf_counter()
             fit = dyn.fit(train.take(slice(0, n)))
             seconds = time.perf_counter() - t0
@@ -162,7 +162,12 @@ def main(argv: list[str] | None = None) -> int:
                 "extra_simulated_steps": extra,
             }
             rows.append(row)
-            print(f"{mode:>16} N={n:<3} one-step {row['one_step_error']:.4f}  {args.k}-step {row['k_step_error']:.4f}  fit {seconds:.2f} s", file=log, flush=True)
+            print(
+                f"{mode:>16} N={n:<3} one-step {row['one_step_error']:.4f}  {args.k}-step "
+                f"{row['k_step_error']:.4f}  fit {seconds:.2f} s",
+                file=log,
+                flush=True,
+            )
 
     args.out.mkdir(parents=True, exist_ok=True)
     with open(args.out / "compare_dynamics.csv", "w", newline="") as f:
@@ -176,7 +181,8 @@ def main(argv: list[str] | None = None) -> int:
         "|---|---|---|---|---|---|",
     ]
     lines += [
-        f"| {r['mode']} | {r['samples']} | {r['one_step_error']:.4f} | {r['k_step_error']:.4f} | {r['fit_seconds']:.2f} | {r['extra_simulated_steps']} |"
+        f"| {r['mode']} | {r['samples']} | {r['one_step_error']:.4f} | {r['k_step_error']:.4f} | "
+        f"{r['fit_seconds']:.2f} | {r['extra_simulated_steps']} |"
         for r in rows
     ]
     (args.out / "compare_dynamics.md").write_text("\n".join(lines) + "\n")

@@ -1,11 +1,11 @@
 """Inspect a task stage: what Newton will simulate, checks, a rendered view, a recorded rollout.
 
-    python tools/inspect_scene.py scenes/task.usda                 # readable summary
-    python tools/inspect_scene.py scenes/task.usda --json          # the same as JSON
-    python tools/inspect_scene.py scenes/task.usda --validate      # exit 1 with one line per problem
-    python tools/inspect_scene.py scenes/task.usda --render view.png
-    python tools/inspect_scene.py scenes/task.usda --record rollout.usda --steps 100
-    python tools/inspect_scene.py scenes/task.usda --object duck   # any catalogue name or mesh file
+python tools/inspect_scene.py scenes/task.usda                 # readable summary
+python tools/inspect_scene.py scenes/task.usda --json          # the same as JSON
+python tools/inspect_scene.py scenes/task.usda --validate      # exit 1 with one line per problem
+python tools/inspect_scene.py scenes/task.usda --render view.png
+python tools/inspect_scene.py scenes/task.usda --record rollout.usda --steps 100
+python tools/inspect_scene.py scenes/task.usda --object duck   # any catalogue name or mesh file
 """
 
 from __future__ import annotations
@@ -20,10 +20,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from wgps.config import WorldConfig, load_config  # noqa: E402
-from wgps.errors import WgpsError, cli_main  # noqa: E402
-from wgps.scene import stage as scene_stage  # noqa: E402
-
+from wgps.config import WorldConfig, load_config
+from wgps.errors import WgpsError, cli_main
+from wgps.scene import stage as scene_stage
 
 
 def _enum_name(enum, value: int) -> str:
@@ -100,7 +99,11 @@ def summarise(world) -> dict:
             "resolution": [cam.width, cam.height],
         },
         "table_top_z": round(task.table_top_z, 4),
-        "robot": {"urdf": task.robot_urdf, "base": np.round(task.robot_base[:3, 3], 4).tolist(), "initial_q": np.round(task.initial_q, 4).tolist()},
+        "robot": {
+            "urdf": task.robot_urdf,
+            "base": np.round(task.robot_base[:3, 3], 4).tolist(),
+            "initial_q": np.round(task.initial_q, 4).tolist(),
+        },
         "object": {
             "name": task.object_name,
             "source": task.object_source,
@@ -126,7 +129,10 @@ def print_summary(s: dict) -> None:
     g = s["grasp"]
     print(f"grasp  tool at {g['tool_position']}, closing along {g['closing_direction']}, width {g['width_m']} m")
     c = s["camera"]
-    print(f"camera {c['prim']} at {c['position']} looking {c['forward']}, vfov {c['vertical_fov_deg']} deg, {c['resolution'][0]}x{c['resolution'][1]} px")
+    print(
+        f"camera {c['prim']} at {c['position']} looking {c['forward']}, vfov {c['vertical_fov_deg']} "
+        f"deg, {c['resolution'][0]}x{c['resolution'][1]} px"
+    )
     print("\nbodies")
     for b in s["bodies"]:
         print(f"  {b['name']:<28} {b['mass_kg']:>9.4f} kg")

@@ -102,9 +102,7 @@ def finish_geom(stage: Usd.Stage, gprim: UsdGeom.Gprim, color: tuple[float, floa
     material = UsdShade.Material(stage.GetPrimAtPath("/Object/PhysicsMaterial"))
     # Newton resolves friction through ComputeBoundMaterial("physics"); an all-purpose binding
     # would also be found, but a physics-purpose one keeps render materials free to change.
-    UsdShade.MaterialBindingAPI.Apply(prim).Bind(
-        material, UsdShade.Tokens.weakerThanDescendants, "physics"
-    )
+    UsdShade.MaterialBindingAPI.Apply(prim).Bind(material, UsdShade.Tokens.weakerThanDescendants, "physics")
     # Author the extent explicitly: the schema fallback extent describes the default radius or
     # size, not ours, and bounding-box queries would otherwise be wrong.
     extent = UsdGeom.Boundable.ComputeExtentFromPlugins(gprim, Usd.TimeCode.Default())
@@ -134,13 +132,12 @@ def save(stage: Usd.Stage, path: Path, triangles: int | None) -> None:
     cache = UsdGeom.BBoxCache(Usd.TimeCode.Default(), [UsdGeom.Tokens.default_])
     box = cache.ComputeWorldBound(stage.GetDefaultPrim()).ComputeAlignedRange()
     lo, hi = np.array(box.GetMin()), np.array(box.GetMax())
+
     def fmt(v: np.ndarray) -> list[float]:
         return (np.round(v, 4) + 0.0).tolist()  # + 0.0 turns -0.0 into 0.0 for a clean log
 
     tris = "primitive" if triangles is None else f"{triangles} triangles"
-    print(
-        f"wrote {path.name}: {tris}, bbox min {fmt(lo)} max {fmt(hi)} size {fmt(hi - lo)} m"
-    )
+    print(f"wrote {path.name}: {tris}, bbox min {fmt(lo)} max {fmt(hi)} size {fmt(hi - lo)} m")
 
 
 def bottom_centre(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
@@ -232,9 +229,7 @@ def duck_mesh() -> trimesh.Trimesh:
 def make_duck(out: Path) -> None:
     """Yellow-orange procedural rubber duck mesh (convex-hull collider)."""
     path = out / "duck.usda"
-    stage, _ = new_object_stage(
-        "Yellow-orange stylised rubber duck (procedural), ~6 cm long, beak towards +x.", 0.06
-    )
+    stage, _ = new_object_stage("Yellow-orange stylised rubber duck (procedural), ~6 cm long, beak towards +x.", 0.06)
     mesh = duck_mesh()
     define_mesh(stage, mesh, YELLOW_ORANGE)
     save(stage, path, len(mesh.faces))
@@ -263,9 +258,7 @@ def make_nut(out: Path) -> None:
     path = out / "nut.usda"
     # A solid steel nut this size would weigh ~0.17 kg; 0.14 kg keeps it inside the 0.05-0.15 kg
     # payload range even after float32 rounding of the stored value (0.15 -> 0.15000001).
-    stage, _ = new_object_stage(
-        "Metallic grey hex nut, 40 mm across flats, 22 mm tall, 22 mm through hole.", 0.14
-    )
+    stage, _ = new_object_stage("Metallic grey hex nut, 40 mm across flats, 22 mm tall, 22 mm through hole.", 0.14)
     mesh = nut_mesh()
     # The collider is the convex hull, i.e. the hole is filled in for contact purposes: fine,
     # because the gripper grasps the nut from outside (on its flats), never through the hole.

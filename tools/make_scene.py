@@ -76,9 +76,7 @@ def make_stage(out: Path, object_name: str) -> None:
     table.CreateDisplayColorAttr(Vt.Vec3fArray([Gf.Vec3f(0.55, 0.42, 0.30)]))
     UsdPhysics.CollisionAPI.Apply(table.GetPrim())
     mat = add_material(stage, "/World/Materials/TableMaterial", 0.8)
-    UsdShade.MaterialBindingAPI.Apply(table.GetPrim()).Bind(
-        mat, UsdShade.Tokens.weakerThanDescendants, "physics"
-    )
+    UsdShade.MaterialBindingAPI.Apply(table.GetPrim()).Bind(mat, UsdShade.Tokens.weakerThanDescendants, "physics")
     table.GetPrim().CreateAttribute("wgps:role", Sdf.ValueTypeNames.Token).Set("table")
 
     # Camera: fixed, in front of the table, looking back at the workspace and the robot.

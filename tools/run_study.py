@@ -1,7 +1,7 @@
 """Reproduce the study: train the seven training sets, then run both experiments; resumable.
 
     python tools/run_study.py [--trials 10] [--sets cylinder,cube,...] [--runs runs/study] [--out results]
-                              [--dynamics analytic|fitted|analytic+fitted]
+                              [--dynamics KIND]
 
 1. Trains ``configs/mdgps_<set>.toml`` for each set (cylinder, cube, sphere, each pair, all three)
    into ``<runs>/<set>``; a set whose run already finished is skipped, a killed one resumes.
@@ -24,6 +24,9 @@ import sys
 import time
 from pathlib import Path
 
+from wgps.config import DynamicsConfig
+from wgps.dynamics import KINDS
+
 ROOT = Path(__file__).resolve().parents[1]
 SETS = ("cylinder", "cube", "sphere", "cylinder_cube", "cylinder_sphere", "cube_sphere", "primitives")
 OBJECTS = "cylinder,cube,sphere,duck,nut,mechanical_part"
@@ -43,7 +46,7 @@ def main() -> int:
     p.add_argument("--trials", type=int, default=10)
     p.add_argument("--runs", type=Path, default=Path("runs/study"))
     p.add_argument("--out", type=Path, default=Path("results"))
-    p.add_argument("--dynamics", default="analytic", choices=["analytic", "fitted", "analytic+fitted"])
+    p.add_argument("--dynamics", default=DynamicsConfig().kind, choices=list(KINDS))
     args = p.parse_args()
     sets = [s.strip() for s in args.sets.split(",") if s.strip()]
     unknown = [s for s in sets if not (ROOT / "configs" / f"mdgps_{s}.toml").is_file()]
@@ -57,11 +60,41 @@ def main() -> int:
             print(f"{s}: trained already ({out})")
             continue
         resume = ["--resume"] if (out / "checkpoint.pkl").is_file() else []
-        run([py, "-m", "wgps.train", "--config", f"configs/mdgps_{s}.toml", "--dynamics", args.dynamics, "--out", str(out), *resume])
+        run(
+            [
+                py,
+                "-m",
+                "wgps.train",
+                "--config",
+                f"configs/mdgps_{s}.toml",
+                "--dynamics",
+                args.dynamics,
+                "--out",
+                str(out),
+                *resume,
+            ]
+        )
     t_train = time.perf_counter() - t0
     policies = [arg for s in sets for arg in ("--policy", str(args.runs / s))]
-    run([py, "-m", "wgps.evaluate", *policies, "--objects", OBJECTS, "--trials", str(args.trials), "--pose-error", POSE_ERRORS, "--out", str(args.out)])
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=False).stdout.strip()
+    run(
+        [
+            py,
+            "-m",
+            "wgps.evaluate",
+            *policies,
+            "--objects",
+            OBJECTS,
+            "--trials",
+            str(args.trials),
+            "--pose-error",
+            POSE_ERRORS,
+            "--out",
+            str(args.out),
+        ]
+    )
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=False
+    ).stdout.strip()
     seconds = {"training": t_train, "total": time.perf_counter() - t0}
     results = {s: json.loads((args.runs / s / "result.json").read_text()) for s in sets}
     lines = [
@@ -69,7 +102,8 @@ def main() -> int:
         "",
         f"Made by `python tools/run_study.py --trials {args.trials} --dynamics {args.dynamics}` at commit `{commit}`;"
         f" configs `configs/mdgps_<set>.toml` for the sets {', '.join(sets)}.",
-        f"Wall time this invocation: training {seconds['training'] / 60:.0f} min (sets trained earlier not counted), total {seconds['total'] / 60:.0f} min.",
+        f"Wall time this invocation: training {seconds['training'] / 60:.0f} min (sets trained earlier "
+        f"not counted), total {seconds['total'] / 60:.0f} min.",
         "",
         "## Training (each policy on its own training placements, noise-free)",
         "",
@@ -80,11 +114,19 @@ def main() -> int:
         f = r["final_policy"]
         per = ", ".join(f"{o} {v['grasp_success']:.0%}" for o, v in f["per_object"].items())
         minutes = r["seconds"]["iterations"] / 60
-        lines.append(f"| {s} | {f['grasp_success']:.0%} | {per} | {100 * f['final_eef_distance_m']:.2f} | {r['samples_used']} | {minutes:.1f} | `{r['code']}` |")
+        lines.append(
+            f"| {s} | {f['grasp_success']:.0%} | {per} | {100 * f['final_eef_distance_m']:.2f} | "
+            f"{r['samples_used']} | {minutes:.1f} | `{r['code']}` |"
+        )
     lines += ["", "## Generalisation", "", (args.out / "success.md").read_text(), "![success](success.png)", ""]
     lines += ["## Robustness", "", (args.out / "robustness.md").read_text(), "![robustness](robustness.png)", ""]
     if (args.out / "DISCUSSION.md").is_file():
-        lines += ["## Discussion", "", "How these results compare with the study's, and why: [DISCUSSION.md](DISCUSSION.md).", ""]
+        lines += [
+            "## Discussion",
+            "",
+            "How these results compare with the study's, and why: [DISCUSSION.md](DISCUSSION.md).",
+            "",
+        ]
     (args.out / "README.md").write_text("\n".join(lines))
     print(f"wrote {args.out}/README.md ({seconds['total'] / 60:.0f} min)")
     return 0

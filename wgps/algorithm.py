@@ -1,44 +1,40 @@
-"""The trajectory-only algorithm: per condition, sample -> fit dynamics -> KL-constrained LQR.
+"""The GPS algorithm skeleton (:class:`Algorithm`) and the trajectory-only algorithm (:class:`TrajOptAlgorithm`).
 
-All conditions' samples are drawn together, one world per sample, in one Newton model; each
-sample then runs the grasp routine, whose outcome enters the sample cost at the last step.
+A *condition* is an object and its placement. Per iteration, every condition is sampled (all the
+conditions of one object are worlds of one Newton model, sampled together), each sample runs the
+grasp routine, whose outcome enters the sample cost at the last step, and then per condition:
+
+    dynamics fit -> cost expansion -> step adjustment -> C-step (KL-constrained LQR)
+
+The subclasses say only what differs: where samples come from (:meth:`Algorithm.acting_controller`),
+the C-step's KL reference (:meth:`Algorithm.kl_references`) and what follows the C-step
+(:meth:`Algorithm.after_cstep`: MDGPS's S-step).
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import math
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from wgps.controller import LinearGaussianController
-from wgps.cost import EEF, GraspCost
-from wgps.dynamics import make_dynamics
+from wgps.controller import Controller, LinearGaussianController, StackedController
+from wgps.cost import GraspCost
+from wgps.dynamics import Dynamics, make_dynamics
+from wgps.evaluate.trials import final_eef_distance, run_trials
 from wgps.samples import Samples
-from wgps.sampling import sample
 from wgps.trajopt import TrajInfo, estimate_cost, init_controller, new_step_multiplier, update
 from wgps.world import DX, World
 
 
-class StackedController:
-    """One linear-Gaussian controller per condition, applied to the worlds of that condition."""
-
-    def __init__(self, ctrls: list[LinearGaussianController], condition_of_world: np.ndarray):
-        self.K = np.stack([c.K for c in ctrls])[condition_of_world]  # [W, T, dU, dX]
-        self.k = np.stack([c.k for c in ctrls])[condition_of_world]
-        self.chol = np.stack([c.chol_pol_covar for c in ctrls])[condition_of_world]
-        self.T = ctrls[0].T
-        self.noise_scale = 1.0
-
-    def act(self, x: np.ndarray, t: int, noise: np.ndarray | None = None) -> np.ndarray:
-        u = np.einsum("wij,wj->wi", self.K[:, t], x) + self.k[:, t]
-        if noise is not None and self.noise_scale:
-            u = u + self.noise_scale * np.einsum("wij,wj->wi", self.chol[:, t], noise)
-        return u
-
-
 @dataclass
 class IterationStats:
+    """One iteration's figures (a row of metrics.csv)."""
+
     iteration: int
     mean_cost: float
     final_eef_distance_m: float
@@ -54,13 +50,44 @@ class IterationStats:
     samples_used: int
 
 
-def final_eef_distance(x: np.ndarray) -> np.ndarray:
-    """[N] mean distance of the 3 gripper points from their targets at the last step [m]."""
-    e = x[:, -1, EEF].reshape(-1, 3, 3)
-    return np.linalg.norm(e, axis=-1).mean(axis=-1)
+@dataclass(frozen=True)
+class Condition:
+    """One initial condition: an object (a catalogue name or a mesh path) and its placement."""
+
+    object: str
+    placement: tuple[float, float, float]
+    """[dx [m], dy [m], yaw [rad]] from the stage's object placement."""
 
 
-def condition_info(S: Samples, dynamics, cost: GraspCost, initial_state_var: float) -> tuple[TrajInfo, np.ndarray, float]:
+@dataclass
+class ConditionState:
+    """What the C-step keeps per condition between iterations."""
+
+    controller: LinearGaussianController
+    """The current linear-Gaussian controller."""
+    step_mult: float = 1.0
+    """GPS's step multiplier of the KL bound."""
+    eta: float = 1.0
+    """The KL constraint's dual variable (the next search starts there)."""
+    prev: tuple[LinearGaussianController, TrajInfo, float] | None = None
+    """Last iteration's (KL reference, TrajInfo, mean grasp cost), for the step adjustment."""
+    dynamics: Dynamics | None = None
+    """The dynamics model fitted for this condition (built on first use; shared ones serve an object's conditions)."""
+
+
+@dataclass
+class _Object:
+    """One object's conditions and the World that samples them (conditions x samples worlds)."""
+
+    cfg: object
+    conditions: list[int] = dataclasses.field(default_factory=list)
+    world: World | None = None
+    shared_dynamics: Dynamics | None = None
+
+
+def condition_info(
+    S: Samples, dynamics: Dynamics, cost: GraspCost, initial_state_var: float
+) -> tuple[TrajInfo, np.ndarray, float]:
     """What the C-step needs from one condition's samples: (TrajInfo, cost per sample [N], mean grasp cost)."""
     Cm, cv, cc, l = cost.quadratic(S.x, S.u)
     grasp = cost.grasp_term(S.grasp_success)
@@ -70,7 +97,9 @@ def condition_info(S: Samples, dynamics, cost: GraspCost, initial_state_var: flo
     return TrajInfo(dyn, Cm, cv, cc, x0.mean(axis=0), x0sigma), l.sum(axis=1) + grasp, float(grasp.mean())
 
 
-def adjusted_step_mult(prev: tuple | None, ref: LinearGaussianController, info: TrajInfo, grasp: float, step_mult: float, cfg) -> float:
+def adjusted_step_mult(
+    prev: tuple | None, ref: LinearGaussianController, info: TrajInfo, grasp: float, step_mult: float, cfg
+) -> float:
     """GPS's step adjustment from the last iteration's ``prev = (reference, TrajInfo, mean grasp cost)``.
 
     ``ref`` is this iteration's KL reference (the controller itself, or under MDGPS the policy's
@@ -86,109 +115,253 @@ def adjusted_step_mult(prev: tuple | None, ref: LinearGaussianController, info: 
     return new_step_multiplier(previous, predicted, actual, step_mult, cfg)
 
 
-class CStepState:
-    """Checkpointing of what every algorithm here keeps per condition: controllers, step sizes, dual
-    variables, the last iteration's references, the RNG and the fitted dynamics' sample buffers."""
+class Algorithm:
+    """Conditions, their C-step state and its checkpoint, the per-condition loop and evaluation.
 
-    def state_dict(self) -> dict:
-        return {
-            "K": np.stack([c.K for c in self.ctrls]),
-            "k": np.stack([c.k for c in self.ctrls]),
-            "pol_covar": np.stack([c.pol_covar for c in self.ctrls]),
-            "step_mult": self.step_mult.copy(),
-            "eta": self.eta.copy(),
-            "samples_used": self.samples_used,
-            "rng": self.rng.bit_generator.state,
-            "prev": self.prev,
-            # Fitted dynamics keep a sample buffer and a mixture seed: part of the state to resume exactly.
-            "dynamics": [
-                (d.buffer, d.gmm.rng.bit_generator.state) if hasattr(d, "buffer") else None for d in self.dynamics
-            ],
-        }
+    The initial conditions are ``algorithm.objects`` (or ``scene.object``) x ``scene.conditions``;
+    :meth:`add_condition` adds one more. Each condition gets ``samples_per_condition`` samples
+    split between the objects (at least 2).
+    """
 
-    def load_state_dict(self, s: dict) -> None:
-        self.ctrls = [LinearGaussianController(s["K"][m], s["k"][m], s["pol_covar"][m]) for m in range(self.M)]
-        self.step_mult = s["step_mult"].copy()
-        self.eta = s["eta"].copy()
-        self.samples_used = s["samples_used"]
-        self.rng.bit_generator.state = s["rng"]
-        self.prev = s["prev"]
-        for d, saved in zip(self.dynamics, s.get("dynamics", [None] * self.M)):
-            if saved is not None:
-                d.buffer, d.gmm.rng.bit_generator.state = list(saved[0]), saved[1]
+    Stats = IterationStats
+    needs_images = False
+    """Whether samples carry camera images (the S-step trains on them)."""
 
-
-class TrajOptAlgorithm(CStepState):
-    """Linear-Gaussian controllers per condition improved by the C-step alone."""
-
-    def __init__(self, cfg, rng: np.random.Generator | None = None):
+    def __init__(self, cfg, rng: np.random.Generator | None = None, progress: bool = False):
         self.cfg = cfg
         a = cfg.algorithm
-        self.conditions = np.asarray(cfg.scene.conditions, dtype=np.float64)
-        self.M, self.N, self.T = len(self.conditions), a.samples_per_condition, cfg.sim.horizon
-        self.cond_of_world = np.repeat(np.arange(self.M), self.N)
-        self.world = World(cfg, num_worlds=self.M * self.N)
-        self.world.reset(self.conditions[self.cond_of_world])
+        self.T = cfg.sim.horizon
+        self.progress = progress
+        objects = list(a.objects) or [cfg.scene.object]
+        self.N = max(2, math.ceil(a.samples_per_condition / len(objects)))
         self.cost = GraspCost(cfg.cost)
-        if cfg.dynamics.kind == "fitted":
-            self.dynamics = [make_dynamics(cfg, self.T) for _ in range(self.M)]  # a sample buffer each
-        else:
-            shared = make_dynamics(cfg, self.T)  # stateless: one linearizer serves every condition
-            self.dynamics = [shared] * self.M
-        inertia = np.diag(self.world.mass_matrix()[0])
-        self.ctrls = [init_controller(self.T, DX, self.world.initial_q, inertia, cfg.trajopt) for _ in range(self.M)]
-        self.step_mult = np.ones(self.M)
-        self.eta = np.ones(self.M)
-        self.prev: list[tuple[LinearGaussianController, TrajInfo, float] | None] = [None] * self.M
+        self.conditions: list[Condition] = []
+        self.states: list[ConditionState] = []
+        self._objects: dict[str, _Object] = {}
+        for name in objects:
+            for placement in cfg.scene.conditions:
+                self._append(name, placement)
+        w0 = self.world(objects[0])
+        inertia = np.diag(w0.mass_matrix()[0])
+        # Controllers are never changed in place, so every condition may start from one object.
+        self._initial_controller = init_controller(self.T, DX, w0.initial_q, inertia, cfg.trajopt)
+        self.states = [ConditionState(self._initial_controller) for _ in self.conditions]
         self.rng = rng or np.random.default_rng(cfg.seed)
         self.samples_used = 0
+        self._timings: dict[str, float] = {}
 
-    def run_samples(self, noise_scale: float = 1.0) -> tuple[Samples, np.ndarray, float, float]:
-        ctrl = StackedController(self.ctrls, self.cond_of_world)
-        ctrl.noise_scale = noise_scale
+    # -- conditions ------------------------------------------------------------------------------
+
+    @property
+    def M(self) -> int:
+        """The number of conditions."""
+        return len(self.conditions)
+
+    def _append(self, name: str, placement) -> int:
+        obj = self._objects.get(name)
+        if obj is None:
+            obj = self._objects[name] = _Object(
+                dataclasses.replace(self.cfg, scene=dataclasses.replace(self.cfg.scene, object=name))
+            )
+        m = len(self.conditions)
+        self.conditions.append(Condition(name, tuple(float(v) for v in placement)))
+        obj.conditions.append(m)
+        return m
+
+    def add_condition(self, name: str, placement) -> int:
+        """Add a condition (object ``name`` at ``placement = [dx, dy, yaw]``) from the initial controller; its index."""
+        m = self._append(name, placement)
+        self.states.append(ConditionState(self._initial_controller))
+        return m
+
+    def world(self, name: str) -> World:
+        """The World sampling object ``name``'s conditions (rebuilt, nothing reloaded, when conditions were added)."""
+        obj = self._objects[name]
+        size = len(obj.conditions) * self.N
+        if obj.world is None:
+            obj.world = World(obj.cfg, num_worlds=size)
+        elif obj.world.num_worlds != size:
+            obj.world = obj.world.replica(size)
+        return obj.world
+
+    def dynamics(self, m: int) -> Dynamics:
+        """Condition ``m``'s dynamics model."""
+        state = self.states[m]
+        if state.dynamics is None:
+            obj = self._objects[self.conditions[m].object]
+            if obj.shared_dynamics is not None:
+                state.dynamics = obj.shared_dynamics
+            else:
+                state.dynamics = make_dynamics(obj.cfg, self.world(self.conditions[m].object), self.T)
+                if state.dynamics.shared:
+                    obj.shared_dynamics = state.dynamics
+        return state.dynamics
+
+    def placements(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """The worlds of object ``name``: their placements [W, 3] and condition indices [W]."""
+        conds = np.repeat(self._objects[name].conditions, self.N)
+        return np.array([self.conditions[m].placement for m in conds]), conds
+
+    # -- what differs between algorithms -------------------------------------------------------------
+
+    def acting_controller(self, name: str, itr: int | None) -> Controller:
+        """What acts in object ``name``'s worlds at iteration ``itr`` (None: the final evaluation)."""
+        conds = self._objects[name].conditions
+        local = np.repeat(np.arange(len(conds)), self.N)
+        return StackedController([self.states[m].controller for m in conds], local)
+
+    def kl_references(self, itr: int, samples: Samples) -> list[LinearGaussianController]:
+        """Per condition, the controller the C-step stays close to (here: the current one)."""
+        return [s.controller for s in self.states]
+
+    def after_cstep(self, itr: int, samples: Samples) -> dict:
+        """Work after the C-step (MDGPS: the S-step); the iteration's extra figures."""
+        return {}
+
+    # -- one iteration -------------------------------------------------------------------------------
+
+    @contextlib.contextmanager
+    def timed(self, phase: str):
+        """Add the wall time of the block to this iteration's ``phase`` (a ``t_*`` column)."""
         t0 = time.perf_counter()
-        s = sample(self.world, ctrl, self.conditions[self.cond_of_world], self.cond_of_world, self.rng)
-        t1 = time.perf_counter()
-        s.grasp_success = self.world.grasp().success
-        return s, s.grasp_success, t1 - t0, time.perf_counter() - t1
+        try:
+            yield
+        finally:
+            self._timings[phase] = self._timings.get(phase, 0.0) + time.perf_counter() - t0
+
+    def draw_samples(
+        self, itr: int | None, noisy: bool = True, recording_dir: Path | None = None
+    ) -> dict[str, Samples]:
+        """Samples of every condition, grasp outcomes included, per object."""
+        from wgps.recording import recording_path
+
+        out = {}
+        for name in self._objects:
+            placements, conds = self.placements(name)
+            trials = run_trials(
+                self.world(name),
+                self.acting_controller(name, itr),
+                placements,
+                self.rng,
+                noisy=noisy,
+                condition_index=conds,
+                recording=None if recording_dir is None else recording_path(recording_dir, name),
+                render=self.needs_images and itr is not None,
+                progress=self.progress and itr is not None,
+            )
+            self._timings["t_sample"] = self._timings.get("t_sample", 0.0) + trials.t_rollout
+            self._timings["t_grasp"] = self._timings.get("t_grasp", 0.0) + trials.t_grasp
+            out[name] = trials.samples
+        return out
 
     def iteration(self, itr: int) -> IterationStats:
         t_start = time.perf_counter()
-        samples, success, t_sample, t_grasp = self.run_samples()
+        self._timings = {
+            f.name: 0.0 for f in dataclasses.fields(self.Stats) if f.name.startswith("t_") and f.name != "t_total"
+        }
+        samples = Samples.concatenate(list(self.draw_samples(itr).values()))
         self.samples_used += samples.N
-        t_dyn = t_opt = 0.0
-        kls, costs = [], []
-        for m in range(self.M):
-            S = samples.take(self.cond_of_world == m)
-            t0 = time.perf_counter()
-            info, cost, grasp = condition_info(S, self.dynamics[m], self.cost, self.cfg.algorithm.initial_state_var)
-            t_dyn += time.perf_counter() - t0
-            costs.append(cost)
-            t0 = time.perf_counter()
-            self.step_mult[m] = adjusted_step_mult(self.prev[m], self.ctrls[m], info, grasp, self.step_mult[m], self.cfg.trajopt)
-            self.prev[m] = (self.ctrls[m], info, grasp)
-            new, self.eta[m], kl, _ = update(info, self.ctrls[m], self.step_mult[m], self.cfg.trajopt, eta=self.eta[m])
-            self.ctrls[m] = new
-            kls.append(kl)
-            t_opt += time.perf_counter() - t0
-        return IterationStats(
+        infos, costs, grasps = [], [], []
+        with self.timed("t_dynamics"):
+            for m in range(self.M):
+                info, cost, grasp = condition_info(
+                    samples.take(samples.condition == m),
+                    self.dynamics(m),
+                    self.cost,
+                    self.cfg.algorithm.initial_state_var,
+                )
+                infos.append(info)
+                costs.append(cost)
+                grasps.append(grasp)
+        refs = self.kl_references(itr, samples)
+        kls = []
+        with self.timed("t_trajopt"):
+            for m, state in enumerate(self.states):
+                state.step_mult = adjusted_step_mult(
+                    state.prev, refs[m], infos[m], grasps[m], state.step_mult, self.cfg.trajopt
+                )
+                state.prev = (refs[m], infos[m], grasps[m])
+                state.controller, state.eta, kl, _ = update(
+                    infos[m], refs[m], state.step_mult, self.cfg.trajopt, eta=state.eta
+                )
+                kls.append(kl)
+        extra = self.after_cstep(itr, samples)
+        return self.Stats(
             iteration=itr,
             mean_cost=float(np.mean(np.concatenate(costs))),
             final_eef_distance_m=float(final_eef_distance(samples.x).mean()),
-            grasp_success=float(success.mean()),
+            grasp_success=float(samples.grasp_success.mean()),
             kl=float(np.mean(kls)),
-            step_mult=float(self.step_mult.mean()),
-            eta=float(np.exp(np.mean(np.log(self.eta)))),
-            t_sample=t_sample,
-            t_grasp=t_grasp,
-            t_dynamics=t_dyn,
-            t_trajopt=t_opt,
+            step_mult=float(np.mean([s.step_mult for s in self.states])),
+            eta=float(np.exp(np.mean(np.log([s.eta for s in self.states])))),
+            **extra,
+            **self._timings,
             t_total=time.perf_counter() - t_start,
             samples_used=self.samples_used,
         )
 
-    def evaluate(self, noise_scale: float = 1.0) -> dict:
-        """Rollouts of the current controllers: final eef distance and grasp success."""
-        samples, success, _, _ = self.run_samples(noise_scale)
-        d = final_eef_distance(samples.x)
-        return {"final_eef_distance_m": float(d.mean()), "grasp_success": float(success.mean()), "rollouts": int(samples.N)}
+    # -- evaluation ----------------------------------------------------------------------------------
+
+    def evaluate(self, noisy: bool = False, recording_dir: Path | None = None) -> dict:
+        """Rollouts of what acts at the end (:meth:`acting_controller` with ``itr = None``) on every
+        condition: grasp success and final eef distance, overall (the mean over objects) and per
+        object. With ``recording_dir``, each object's first rollout is recorded to ``<dir>/<object>.usda``."""
+        per_object = {}
+        for name, s in self.draw_samples(None, noisy=noisy, recording_dir=recording_dir).items():
+            per_object[name] = {
+                "grasp_success": float(s.grasp_success.mean()),
+                "final_eef_distance_m": float(final_eef_distance(s.x).mean()),
+                "rollouts": int(s.N),
+            }
+        return {
+            "grasp_success": float(np.mean([v["grasp_success"] for v in per_object.values()])),
+            "final_eef_distance_m": float(np.mean([v["final_eef_distance_m"] for v in per_object.values()])),
+            "rollouts": int(sum(v["rollouts"] for v in per_object.values())),
+            "per_object": per_object,
+        }
+
+    # -- checkpointing -------------------------------------------------------------------------------
+
+    def state_dict(self) -> dict:
+        """Everything that changes while training, to resume exactly."""
+        dynamics = {}
+        for m, s in enumerate(self.states):
+            if s.dynamics is not None:
+                key = f"object:{self.conditions[m].object}" if s.dynamics.shared else m
+                dynamics[key] = s.dynamics.state_dict()
+        return {
+            "conditions": [(c.object, c.placement) for c in self.conditions],
+            "K": np.stack([s.controller.K for s in self.states]),
+            "k": np.stack([s.controller.k for s in self.states]),
+            "pol_covar": np.stack([s.controller.pol_covar for s in self.states]),
+            "step_mult": np.array([s.step_mult for s in self.states]),
+            "eta": np.array([s.eta for s in self.states]),
+            "prev": [s.prev for s in self.states],
+            "dynamics": dynamics,
+            "samples_used": self.samples_used,
+            "rng": self.rng.bit_generator.state,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        from wgps.errors import WgpsError
+
+        saved = [Condition(o, tuple(p)) for o, p in state["conditions"]]
+        if saved[: self.M] != self.conditions:
+            raise WgpsError("the checkpoint's conditions differ from the config's: it belongs to another run")
+        for c in saved[self.M :]:
+            self.add_condition(c.object, c.placement)
+        for m, s in enumerate(self.states):
+            s.controller = LinearGaussianController(state["K"][m], state["k"][m], state["pol_covar"][m])
+            s.step_mult = float(state["step_mult"][m])
+            s.eta = float(state["eta"][m])
+            s.prev = state["prev"][m]
+        for key, d in state["dynamics"].items():
+            m = self._objects[key.split(":", 1)[1]].conditions[0] if isinstance(key, str) else key
+            self.dynamics(m).load_state_dict(d)
+        self.samples_used = state["samples_used"]
+        self.rng.bit_generator.state = state["rng"]
+
+
+class TrajOptAlgorithm(Algorithm):
+    """Linear-Gaussian controllers per condition improved by the C-step alone (samples from them, the
+    KL bound against the previous controller)."""

@@ -1,23 +1,28 @@
 """Typed configuration: one dataclass per concern, loaded from TOML, overridable from the command line.
 
-A TOML file has one table per concern (``[scene]``, ``[sim]``, ``[gripper]``, ``[grasp]``,
-``[camera]``) plus top-level scalars (``seed``). On the command line, ``--sim.substeps 32``
-overrides one field. Unknown keys and wrongly typed values raise :class:`ConfigError` naming
-the key.
+A TOML file has one table per concern (``[scene]``, ``[sim]``, ``[dynamics]``, ...) plus top-level
+scalars (``seed``). On the command line, ``--sim.substeps 32`` overrides one field. Unknown keys,
+wrongly typed values and values outside a field's ``Literal`` choices raise :class:`ConfigError`
+naming the key. :func:`config_help` lists every key; :func:`from_snapshot` reads the configs that
+older versions saved with their runs.
 """
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import difflib
+import functools
+import inspect
+import json
+import textwrap
 import tomllib
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
-from wgps.cost import CostConfig
 from wgps.errors import WgpsError
-from wgps.trajopt import TrajOptConfig
 
 #: Repository root (holds ``scenes/`` and ``configs/``).
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
@@ -50,7 +55,7 @@ class SimConfig:
 
     device: str = "cpu"
     """Warp device: "cpu", "cuda" or "cuda:N"."""
-    solver: str = "featherstone"
+    solver: Literal["featherstone"] = "featherstone"
     """Physics solver of the episode and the grasp ("featherstone"; differentiable)."""
     control_hz: float = 40.0
     """Control rate [Hz]: one torque command per control step."""
@@ -133,9 +138,9 @@ class CameraConfig:
 class DynamicsConfig:
     """How the linear-Gaussian dynamics are obtained from samples."""
 
-    kind: str = "analytic"
+    kind: Literal["analytic", "fitted", "analytic+fitted"] = "analytic"
     """"analytic" (Newton's differentiable step), "fitted" (GPS's regression with a GMM prior) or "analytic+fitted"."""
-    analytic_mode: str = "tape"
+    analytic_mode: Literal["tape", "fd"] = "tape"
     """Analytic Jacobians by "tape" (reverse mode, wp.Tape) or "fd" (batched one-sided finite differences)."""
     fd_eps: float = 1e-3
     """Perturbation of the "fd" mode [rad, rad/s, N m]."""
@@ -158,10 +163,58 @@ class DynamicsConfig:
 
 
 @dataclass
+class CostConfig:
+    """Weights of the study's cost (PAPER.md, section Cost)."""
+
+    w_l2: float = 10.0
+    """Quadratic distance weight (pulls the gripper in from far away)."""
+    w_log: float = 1.0
+    """Log distance weight (rewards precise placement)."""
+    w_u: float = 1.0
+    """Action weight on |u|^2 [per (N m)^2]."""
+    w_g: float = 1.0
+    """Grasp term weight."""
+    alpha: float = 1e-5
+    """Offset inside the log [m^2]."""
+    grasp_success: float = -10.0
+    """C_grasp of a successful grasp."""
+    grasp_failure: float = 1.0
+    """C_grasp of a failed grasp."""
+    final_multiplier: float = 1.0
+    """Weight of the distance terms at the last step relative to the others (GPS's wp_final_multiplier)."""
+    lqr_hessian: Literal["exact", "gauss_newton"] = "gauss_newton"
+    """Hessian the LQR step uses: "exact", or "gauss_newton" (drops the log term's negative radial curvature)."""
+
+
+@dataclass
+class TrajOptConfig:
+    """Settings of the KL-constrained LQR step."""
+
+    kl_step: float = 0.2
+    """Base KL bound per time step (GPS's kl_step); the bound is kl_step x step multiplier x T."""
+    min_step_mult: float = 0.01
+    """Lower bound of the step multiplier."""
+    max_step_mult: float = 10.0
+    """Upper bound of the step multiplier."""
+    min_eta: float = 1e-8
+    """Smallest dual variable tried."""
+    max_eta: float = 1e16
+    """Largest dual variable before giving up."""
+    max_dual_iterations: int = 50
+    """Dual (eta) search iterations at most."""
+    entropy_multiplier: float = 1e-4
+    """GPS's max-entropy term: the cost is divided by (eta + this)."""
+    init_var: float = 1.0
+    """Variance of the initial controller's torque noise [(N m)^2]."""
+    init_pd_omega: float = 2.0
+    """Natural frequency [rad/s] of the initial controller's PD hold of the initial pose."""
+
+
+@dataclass
 class AlgorithmConfig:
     """The outer loop."""
 
-    mode: str = "trajopt"
+    mode: Literal["trajopt", "mdgps"] = "trajopt"
     """"trajopt": controllers per condition only (the C-step alone); "mdgps": with the CNN policy."""
     iterations: int = 10
     """Iterations of sample -> fit dynamics -> C-step (-> S-step)."""
@@ -169,12 +222,10 @@ class AlgorithmConfig:
     """MDGPS: the first iterations train the policy with the conv layers frozen (motor-skill pre-training)."""
     objects: list[str] = field(default_factory=list)
     """MDGPS training objects (catalogue names or mesh paths); empty: scene.object. Samples split evenly."""
-    sample_on: str = "policy"
+    sample_on: Literal["policy", "controllers"] = "policy"
     """MDGPS: draw samples from the "policy" (after the first iteration) or from the "controllers"."""
     samples_per_condition: int = 5
     """Trajectories sampled per condition per iteration (batched as worlds), split between the objects."""
-    eval_rollouts: int = 5
-    """Rollouts per condition of the final controllers for the closing evaluation."""
     initial_state_var: float = 1e-6
     """Floor of the initial-state covariance."""
 
@@ -235,8 +286,6 @@ class WorldConfig:
 
     def validate(self) -> WorldConfig:
         s = self.sim
-        if s.solver != "featherstone":
-            raise ConfigError(f"sim.solver = {s.solver!r}: only 'featherstone' is supported")
         for name in ("substeps", "grasp_substeps", "horizon", "collide_every"):
             if getattr(s, name) < 1:
                 raise ConfigError(f"sim.{name} must be >= 1, got {getattr(s, name)}")
@@ -249,17 +298,7 @@ class WorldConfig:
                 raise ConfigError(f"scene.conditions entries are [dx, dy, yaw], got {c}")
         if self.scene.object_scale <= 0 or self.scene.object_mass <= 0:
             raise ConfigError("scene.object_scale and scene.object_mass must be > 0")
-        if self.dynamics.kind not in ("analytic", "fitted", "analytic+fitted"):
-            raise ConfigError(f"dynamics.kind = {self.dynamics.kind!r}: expected analytic, fitted or analytic+fitted")
-        if self.dynamics.analytic_mode not in ("tape", "fd"):
-            raise ConfigError(f"dynamics.analytic_mode = {self.dynamics.analytic_mode!r}: expected tape or fd")
-        if self.cost.lqr_hessian not in ("exact", "gauss_newton"):
-            raise ConfigError(f"cost.lqr_hessian = {self.cost.lqr_hessian!r}: expected exact or gauss_newton")
         a = self.algorithm
-        if a.mode not in ("trajopt", "mdgps"):
-            raise ConfigError(f"algorithm.mode = {a.mode!r}: expected trajopt or mdgps")
-        if a.sample_on not in ("policy", "controllers"):
-            raise ConfigError(f"algorithm.sample_on = {a.sample_on!r}: expected policy or controllers")
         if not 0 <= a.frozen_conv_iterations:
             raise ConfigError(f"algorithm.frozen_conv_iterations must be >= 0, got {a.frozen_conv_iterations}")
         if self.algorithm.iterations < 1 or self.algorithm.samples_per_condition < 2:
@@ -273,6 +312,11 @@ class WorldConfig:
 
 T = typing.TypeVar("T")
 
+#: Dotted keys that older versions had and saved in their config snapshots (``config.json``, a
+#: ``policy.pt``'s "config"). :func:`from_snapshot` drops them; a TOML file or an override that
+#: sets one is still rejected, since it would silently have no effect.
+RETIRED_KEYS = frozenset({"algorithm.eval_rollouts"})
+
 
 def _field_types(cls) -> dict[str, typing.Any]:
     hints = typing.get_type_hints(cls)
@@ -280,13 +324,26 @@ def _field_types(cls) -> dict[str, typing.Any]:
 
 
 def _unknown(key: str, where: str, known: list[str]) -> ConfigError:
-    close = difflib.get_close_matches(key, known, n=1)
-    hint = f" (did you mean {close[0]!r}?)" if close else f" (known: {', '.join(known)})"
+    if where + key in RETIRED_KEYS:
+        hint = " (retired: it no longer has any effect)"
+    elif close := difflib.get_close_matches(key, known, n=1):
+        hint = f" (did you mean {close[0]!r}?)"
+    else:
+        hint = f" (known: {', '.join(known)})"
     return ConfigError(f"unknown config key {where}{key!r}{hint}")
 
 
 def _coerce(value, typ, key: str):
     origin = typing.get_origin(typ)
+    if origin is Literal:
+        allowed = typing.get_args(typ)
+        # The type test keeps True from passing for 1 (and 1 for 1.0).
+        if any(type(value) is type(a) and value == a for a in allowed):
+            return value
+        choices = [a for a in allowed if isinstance(a, str)]
+        close = difflib.get_close_matches(value, choices, n=1) if isinstance(value, str) else []
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ConfigError(f"config key {key!r} must be one of {', '.join(map(repr, allowed))}, got {value!r}{hint}")
     if typ is bool:
         if isinstance(value, bool):
             return value
@@ -340,6 +397,20 @@ def from_dict(cls: type[T], data: dict, where: str = "") -> T:
         else:
             kwargs[key] = _coerce(value, typ, where + key)
     return cls(**kwargs)
+
+
+def _without_retired(data: dict, where: str = "") -> dict:
+    return {
+        k: _without_retired(v, f"{where}{k}.") if isinstance(v, dict) else v
+        for k, v in data.items()
+        if where + k not in RETIRED_KEYS
+    }
+
+
+def from_snapshot(cls: type[T], data: dict) -> T:
+    """Build ``cls`` from a saved config snapshot (:func:`to_dict` of an older version): as :func:`from_dict`,
+    but the :data:`RETIRED_KEYS` it may hold are dropped. ``data`` is left as it is."""
+    return from_dict(cls, _without_retired(data))
 
 
 def to_dict(cfg) -> dict:
@@ -423,3 +494,58 @@ def load_config(cls: type[T], path: str | Path | None = None, overrides: list[st
     cfg = from_dict(cls, data)
     validate = getattr(cfg, "validate", None)
     return validate() if validate else cfg
+
+
+# -- help --------------------------------------------------------------------------------------
+
+
+@functools.cache
+def _docstrings(cls) -> tuple[str, dict[str, str]]:
+    """(class docstring, {field: attribute docstring}) of dataclass ``cls``, each joined into one line.
+
+    Python keeps no attribute docstrings (the string literal after a field), so they are read from the
+    source, as tyro does.
+    """
+    (node,) = ast.parse(textwrap.dedent(inspect.getsource(cls))).body
+    docs = {}
+    for stmt, after in zip(node.body, node.body[1:]):
+        if (
+            isinstance(stmt, ast.AnnAssign)
+            and isinstance(stmt.target, ast.Name)
+            and isinstance(after, ast.Expr)
+            and isinstance(after.value, ast.Constant)
+            and isinstance(after.value.value, str)
+        ):
+            docs[stmt.target.id] = " ".join(after.value.value.split())
+    return " ".join((ast.get_docstring(node) or "").split()), docs
+
+
+def _type_name(typ) -> str:
+    origin = typing.get_origin(typ)
+    if origin is Literal:
+        return "{" + ",".join(map(str, typing.get_args(typ))) + "}"
+    if origin is list:
+        return f"list[{_type_name(typing.get_args(typ)[0])}]"
+    return typ.__name__
+
+
+def _help_lines(cls, default, prefix: str) -> list[str]:
+    heading, docs = _docstrings(cls)
+    lines = [f"[{prefix.rstrip('.')}] {heading}" if prefix else heading]
+    sections = []
+    for name, typ in _field_types(cls).items():
+        value = getattr(default, name)
+        if dataclasses.is_dataclass(typ):
+            sections.append((typ, value, f"{prefix}{name}."))
+        else:
+            lines.append(f"  --{prefix}{name} {_type_name(typ)} (default: {json.dumps(value)})")
+            lines.append(f"      {docs.get(name, '')}")
+    for section in sections:
+        lines += ["", *_help_lines(*section)]
+    return lines
+
+
+def config_help(cls: type = WorldConfig) -> str:
+    """Every config key of ``cls`` as ``--section.key`` with its type, its default (as a TOML value) and its
+    docstring; top-level scalars first, then one group per section headed by the section's docstring."""
+    return "\n".join(_help_lines(cls, cls(), ""))

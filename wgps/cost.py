@@ -14,31 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wgps.config import CostConfig
+
 EEF = slice(14, 23)
-
-
-@dataclass
-class CostConfig:
-    """Weights of the study's cost (PAPER.md, section Cost)."""
-
-    w_l2: float = 10.0
-    """Quadratic distance weight (pulls the gripper in from far away)."""
-    w_log: float = 1.0
-    """Log distance weight (rewards precise placement)."""
-    w_u: float = 1.0
-    """Action weight on |u|^2 [per (N m)^2]."""
-    w_g: float = 1.0
-    """Grasp term weight."""
-    alpha: float = 1e-5
-    """Offset inside the log [m^2]."""
-    grasp_success: float = -10.0
-    """C_grasp of a successful grasp."""
-    grasp_failure: float = 1.0
-    """C_grasp of a failed grasp."""
-    final_multiplier: float = 1.0
-    """Weight of the distance terms at the last step relative to the others (GPS's wp_final_multiplier)."""
-    lqr_hessian: str = "gauss_newton"
-    """Hessian the LQR step uses: "exact", or "gauss_newton" (drops the log term's negative radial curvature)."""
 
 
 @dataclass
@@ -108,7 +86,8 @@ class GraspCost:
         l(xu) ~ 0.5 xu^T Cm xu + xu^T cv + cc, with Cm [T, dX+dU, dX+dU], cv [T, dX+dU], cc [T]."""
         ex = self.eval(x, u, gauss_newton=self.cfg.lqr_hessian == "gauss_newton")
         Cm = np.concatenate(
-            [np.concatenate([ex.lxx, np.swapaxes(ex.lux, 2, 3)], axis=3), np.concatenate([ex.lux, ex.luu], axis=3)], axis=2
+            [np.concatenate([ex.lxx, np.swapaxes(ex.lux, 2, 3)], axis=3), np.concatenate([ex.lux, ex.luu], axis=3)],
+            axis=2,
         )
         cv = np.concatenate([ex.lx, ex.lu], axis=2)
         xu = np.concatenate([x, u], axis=2)

@@ -18,7 +18,6 @@ import sys
 import time
 from pathlib import Path
 
-
 from wgps.config import WorldConfig, load_config, split_cli_overrides
 from wgps.errors import cli_main
 

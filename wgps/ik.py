@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
+import newton
+import newton.ik as ik
 import numpy as np
 import warp as wp
 
-import newton
-import newton.ik as ik
 from wgps.errors import WgpsError
 from wgps.transforms import matrix_from_quat, quat_from_matrix, to_wp_transform
 
@@ -33,16 +33,24 @@ def solve_tool_ik(world, tool_poses: np.ndarray, q_init: np.ndarray | None = Non
     positions = (tool_poses[:, :3, 3]).astype(np.float32)
     rotations = np.stack([quat_from_matrix(m[:3, :3]) for m in hand_poses]).astype(np.float32)
     objectives = [
-        ik.IKObjectivePosition(link_index=hand, link_offset=tool_offset, target_positions=wp.array(positions, dtype=wp.vec3, device=world.device)),
+        ik.IKObjectivePosition(
+            link_index=hand,
+            link_offset=tool_offset,
+            target_positions=wp.array(positions, dtype=wp.vec3, device=world.device),
+        ),
         ik.IKObjectiveRotation(
             link_index=hand,
             link_offset_rotation=wp.quat_identity(),
             target_rotations=wp.array(rotations, dtype=wp.vec4, device=world.device),
         ),
-        ik.IKObjectiveJointLimit(joint_limit_lower=model.joint_limit_lower, joint_limit_upper=model.joint_limit_upper, weight=10.0),
+        ik.IKObjectiveJointLimit(
+            joint_limit_lower=model.joint_limit_lower, joint_limit_upper=model.joint_limit_upper, weight=10.0
+        ),
     ]
     q = wp.array(q0, dtype=float, device=world.device)
-    solver = ik.IKSolver(model=model, n_problems=n, objectives=objectives, lambda_initial=0.1, jacobian_mode=ik.IKJacobianType.ANALYTIC)
+    solver = ik.IKSolver(
+        model=model, n_problems=n, objectives=objectives, lambda_initial=0.1, jacobian_mode=ik.IKJacobianType.ANALYTIC
+    )
     solver.step(q, q, iterations=iterations)
     sol = q.numpy()
 

@@ -11,12 +11,12 @@ import numpy as np
 from wgps.errors import WgpsError
 
 
-
 def recording_path(folder: Path, *names: str) -> Path:
     """``folder/<name>_<name>.usda``; a mesh path contributes its file stem, odd characters become ``_``."""
     parts = [Path(n).stem if ("/" in n or "\\" in n or "." in n) else n for n in names]
     slug = "_".join("".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in part) for part in parts)
     return Path(folder) / f"{slug}.usda"
+
 
 class Recorder:
     """Records one frame per control step of a :class:`~wgps.world.World` to an animated .usda.
@@ -24,7 +24,9 @@ class Recorder:
     Worlds are laid out side by side (``spacing`` [m]) so a batch can be watched at once.
     """
 
-    def __init__(self, world, path: str | Path, max_frames: int = 10_000, spacing: float = 1.5, visible_worlds: int = 4):
+    def __init__(
+        self, world, path: str | Path, max_frames: int = 10_000, spacing: float = 1.5, visible_worlds: int = 4
+    ):
         from newton.viewer import ViewerUSD
 
         path = Path(path)

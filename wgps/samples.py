@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,12 +27,16 @@ class Samples:
     """[N] bool grasp outcome, if the grasp routine ran."""
     condition: np.ndarray | None = None
     """[N] index of the condition each sample was drawn in."""
+    placement: np.ndarray | None = None
+    """[N, 3] the object placement [dx, dy, yaw] ([m], [m], [rad]) each sample was drawn at."""
 
     def __post_init__(self):
         self.x = np.asarray(self.x, dtype=np.float64)
         self.u = np.asarray(self.u, dtype=np.float64)
         if self.x.ndim != 3 or self.u.ndim != 3 or self.x.shape[:2] != self.u.shape[:2]:
-            raise WgpsError(f"Samples need x [N, T, dX] and u [N, T, dU] with matching N, T; got {self.x.shape}, {self.u.shape}")
+            raise WgpsError(
+                f"Samples need x [N, T, dX] and u [N, T, dU] with matching N, T; got {self.x.shape}, {self.u.shape}"
+            )
 
     @property
     def N(self) -> int:
@@ -52,10 +57,22 @@ class Samples:
     def take(self, index) -> Samples:
         """The samples at ``index`` (array of sample indices or a slice)."""
         pick = lambda a: None if a is None else a[index]  # noqa: E731
-        return Samples(self.x[index], self.u[index], pick(self.obs_image), pick(self.grasp_success), pick(self.condition))
+        return Samples(
+            self.x[index],
+            self.u[index],
+            pick(self.obs_image),
+            pick(self.grasp_success),
+            pick(self.condition),
+            pick(self.placement),
+        )
 
     @staticmethod
     def concatenate(parts: list[Samples]) -> Samples:
         """The samples of ``parts`` one after another (optional fields kept where every part has them)."""
-        join = lambda name: None if any(getattr(p, name) is None for p in parts) else np.concatenate([getattr(p, name) for p in parts])  # noqa: E731
-        return Samples(join("x"), join("u"), join("obs_image"), join("grasp_success"), join("condition"))
+
+        def join(name):
+            if any(getattr(p, name) is None for p in parts):
+                return None
+            return np.concatenate([getattr(p, name) for p in parts])
+
+        return Samples(*(join(f.name) for f in dataclasses.fields(Samples)))

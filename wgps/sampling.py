@@ -4,23 +4,36 @@ from __future__ import annotations
 
 import numpy as np
 
+from wgps.controller import Controller
 from wgps.samples import Samples
 from wgps.world import DQ
 
 
 def sample(
-    world, controller, conditions: np.ndarray, condition_index: np.ndarray, rng: np.random.Generator, render: bool = False, progress: bool = False, object_pose_error: np.ndarray | None = None
+    world,
+    controller: Controller,
+    conditions: np.ndarray,
+    condition_index: np.ndarray,
+    rng: np.random.Generator,
+    noisy: bool = True,
+    render: bool = False,
+    progress: bool = False,
+    object_pose_error: np.ndarray | None = None,
 ) -> Samples:
-    """One trajectory per world: reset to ``conditions [W, 3]``, run ``controller`` for its T steps (a policy: the horizon).
+    """One trajectory per world: reset to ``conditions [W, 3]``, run ``controller`` for its horizon
+    (else the episode's).
 
-    ``condition_index [W]`` labels each sample's condition. Actions carry the controller's noise.
+    ``condition_index [W]`` labels each sample's condition. ``noisy``: actions carry the
+    controller's noise (else its mean action; the standard normal draws are taken from ``rng``
+    either way, so a noise-free rollout leaves ``rng`` where a noisy one would).
     ``object_pose_error [W, 3]`` misleads the grasp planner (see :meth:`World.reset`).
-    A controller with ``needs_image`` (the policy) acts on the camera image too, which is then rendered.
+    Images are rendered when ``render`` is set or the controller needs them.
     """
-    needs_image = getattr(controller, "needs_image", False)
+    needs_image = controller.needs_image
     render = render or needs_image
-    W, T = world.num_worlds, getattr(controller, "T", world.cfg.sim.horizon)  # the policy has no horizon of its own
+    W, T = world.num_worlds, controller.horizon or world.cfg.sim.horizon
     x = world.reset(conditions, object_pose_error=object_pose_error)
+    controller.begin(world)
     X = np.zeros((W, T, x.shape[1]))
     U = np.zeros((W, T, DQ))
     images = np.zeros((W, T, world.cfg.camera.height, world.cfg.camera.width, 3), dtype=np.uint8) if render else None
@@ -34,6 +47,12 @@ def sample(
         if render:
             images[:, t] = world.render()
         noise = rng.standard_normal((W, DQ))
-        U[:, t] = controller.act(x, t, noise, image=images[:, t]) if needs_image else controller.act(x, t, noise)
+        U[:, t] = controller.act(x, t, noise if noisy else None, image=images[:, t] if needs_image else None)
         x = world.step(U[:, t])
-    return Samples(X, U, obs_image=images, condition=np.asarray(condition_index))
+    return Samples(
+        X,
+        U,
+        obs_image=images,
+        condition=np.asarray(condition_index),
+        placement=np.asarray(conditions, dtype=np.float64),
+    )

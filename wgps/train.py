@@ -1,4 +1,4 @@
-"""Train: ``python -m wgps.train [--config CONFIG] [--dynamics analytic|fitted|analytic+fitted] [--out DIR] [--resume]``.
+"""Train: ``python -m wgps.train [--config CONFIG] [--dynamics KIND] [--out DIR] [--resume] [--section.key VALUE ...]``.
 
 With no arguments it trains the default MDGPS policy on the cylinder (configs/mdgps_cylinder.toml):
 vision pre-training (made once, kept under ``vision.dir``), then the MDGPS iterations, then the
@@ -26,8 +26,20 @@ import sys
 import time
 from pathlib import Path
 
-from wgps.config import PROJECT_ROOT, WorldConfig, load_config, split_cli_overrides, to_dict
+from wgps.config import (
+    PROJECT_ROOT,
+    DynamicsConfig,
+    WorldConfig,
+    config_help,
+    from_snapshot,
+    load_config,
+    split_cli_overrides,
+    to_dict,
+)
+from wgps.dynamics import KINDS
 from wgps.errors import WgpsError, cli_main
+from wgps.files import atomic_write
+from wgps.policy.policy import save_policy
 
 DEFAULT_CONFIG = "configs/mdgps_cylinder.toml"
 
@@ -49,20 +61,15 @@ def _toml(d: dict, prefix: str = "") -> str:
 
 def code_version() -> str:
     try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=PROJECT_ROOT, capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=PROJECT_ROOT, capture_output=True, text=True).stdout.strip()
+        rev = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=PROJECT_ROOT, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain"], cwd=PROJECT_ROOT, capture_output=True, text=True
+        ).stdout.strip()
         return rev + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def code_segments(rows: list[dict], current: str) -> str:
@@ -123,7 +130,7 @@ def prepare_run(out: Path, cfg_dict: dict, resume: bool) -> dict | None:
     out.mkdir(parents=True, exist_ok=True)
     snapshot = out / "config.json"
     if snapshot.exists():
-        old = json.loads(snapshot.read_text())
+        old = to_dict(from_snapshot(WorldConfig, json.loads(snapshot.read_text())))
         if old != cfg_dict:
             raise WgpsError(f"{out} holds a run of another config: use another --out, or the same config to --resume")
         if not resume and (out / "checkpoint.pkl").exists():
@@ -137,29 +144,11 @@ def prepare_run(out: Path, cfg_dict: dict, resume: bool) -> dict | None:
     return None
 
 
-@cli_main
-def main(argv: list[str] | None = None) -> int:
-    argv, overrides = split_cli_overrides(sys.argv[1:] if argv is None else argv)
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--config", default=DEFAULT_CONFIG)
-    p.add_argument("--dynamics", choices=["analytic", "fitted", "analytic+fitted"], default=None)
-    p.add_argument("--out", type=Path, default=None)
-    p.add_argument("--resume", action="store_true")
-    p.add_argument("--stop-after", type=int, default=None, help=argparse.SUPPRESS)  # tests: simulate a kill after N iterations
-    args = p.parse_args(argv)
-    if args.dynamics:
-        overrides.append(f"dynamics.kind={args.dynamics}")
-    cfg = load_config(WorldConfig, args.config, overrides)
-    name = Path(args.config).stem + ("" if cfg.dynamics.kind == "analytic" else "_" + cfg.dynamics.kind.replace("+", "_"))
-    out = args.out or Path("runs") / name
-    cfg_dict = to_dict(cfg)
-    checkpoint = prepare_run(out, cfg_dict, args.resume)
-    code = code_version()  # of this process: a resumed run may span several
-
-    from tqdm import tqdm
-
-    t_setup = time.perf_counter()
-    setup_seconds = {}
+def make_algorithm(cfg: WorldConfig, progress: bool = True):
+    """The algorithm ``cfg.algorithm.mode`` names, with what it needs built (MDGPS: the pre-trained
+    vision net); returns (algorithm, setup seconds per phase)."""
+    setup_seconds: dict = {}
+    t0 = time.perf_counter()
     if cfg.algorithm.mode == "mdgps":
         import torch
 
@@ -167,93 +156,146 @@ def main(argv: list[str] | None = None) -> int:
         from wgps.policy.vision import pretrained_vision
 
         torch.set_num_threads(max(1, os.cpu_count() or 1))
-        vision, vision_metrics, setup_seconds = pretrained_vision(cfg)
+        vision, vision_metrics, setup_seconds = pretrained_vision(cfg, progress=progress)
         print(
             f"vision net: held-out error gripper {vision_metrics['test_gripper_error_cm']:.2f} cm, "
             f"object {vision_metrics['test_object_error_cm']:.2f} cm"
         )
-        algo = MDGPSAlgorithm(cfg, vision_encoder_state=vision.encoder.state_dict(), progress=True)
+        algo = MDGPSAlgorithm(cfg, vision_encoder_state=vision.encoder.state_dict(), progress=progress)
     else:
         from wgps.algorithm import TrajOptAlgorithm
 
-        algo = TrajOptAlgorithm(cfg)
-    setup_seconds["setup_total"] = time.perf_counter() - t_setup
+        algo = TrajOptAlgorithm(cfg, progress=progress)
+    setup_seconds["setup_total"] = time.perf_counter() - t0
+    return algo, setup_seconds
+
+
+def run_training(
+    cfg: WorldConfig,
+    out: Path,
+    resume: bool = False,
+    name: str = "run",
+    config_path: str = "",
+    stop_after: int | None = None,
+) -> dict | None:
+    """Train ``cfg`` into the run folder ``out`` (resuming its checkpoint if ``resume``); the result
+    (also written to ``out/result.json``), or None when stopped early by ``stop_after`` iterations."""
+    from tqdm import tqdm
+
+    cfg_dict = to_dict(cfg)
+    checkpoint = prepare_run(out, cfg_dict, resume)
+    code = code_version()  # of this process: a resumed run may span several
+    algo, setup_seconds = make_algorithm(cfg)
     rows, start = [], 0
     if checkpoint is not None:
         algo.load_state_dict(checkpoint["algorithm"])
         rows, start = checkpoint["rows"], checkpoint["iteration"] + 1
         print(f"resuming {out} after iteration {checkpoint['iteration']}")
-    fields = None
-    bar = tqdm(range(start, cfg.algorithm.iterations), desc=f"{name} ({cfg.dynamics.kind})", unit="itr", initial=start, total=cfg.algorithm.iterations)
+    a = cfg.algorithm
+    bar = tqdm(
+        range(start, a.iterations), desc=f"{name} ({cfg.dynamics.kind})", unit="itr", initial=start, total=a.iterations
+    )
     for itr in bar:
         stats = algo.iteration(itr)
-        row = {**dataclasses.asdict(stats), "code": code}
-        rows.append(row)
-        fields = list(row)
+        rows.append({**dataclasses.asdict(stats), "code": code})
         with open(out / "metrics.csv", "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=fields)
+            w = csv.DictWriter(f, fieldnames=list(rows[-1]))
             w.writeheader()
             w.writerows(rows)
         plot_metrics(rows, out / "metrics.png")
-        atomic_write_bytes(
+        atomic_write(
             out / "checkpoint.pkl",
             pickle.dumps({"iteration": itr, "rows": rows, "algorithm": algo.state_dict(), "code": code}),
         )
-        bar.set_postfix(cost=f"{stats.mean_cost:.1f}", dist=f"{100 * stats.final_eef_distance_m:.2f}cm", grasp=f"{stats.grasp_success:.0%}")
-        if args.stop_after is not None and itr + 1 >= args.stop_after:
+        bar.set_postfix(
+            cost=f"{stats.mean_cost:.1f}",
+            dist=f"{100 * stats.final_eef_distance_m:.2f}cm",
+            grasp=f"{stats.grasp_success:.0%}",
+        )
+        if stop_after is not None and itr + 1 >= stop_after:
             print(f"stopped after iteration {itr} (--stop-after)")
-            return 0
+            return None
 
-    if cfg.algorithm.mode == "mdgps":
-        return _finish_mdgps(algo, cfg, cfg_dict, args.config, rows, out, setup_seconds)
-    t0 = time.perf_counter()
-    final = algo.evaluate()
-    final_mean = algo.evaluate(noise_scale=0.0)
-    result = {
-        "config": args.config,
-        "dynamics": cfg.dynamics.kind,
-        "iterations": cfg.algorithm.iterations,
-        "samples_used": algo.samples_used,
-        "final_rollouts": final,
-        "final_noise_free": final_mean,
-        "train_seconds": float(sum(r["t_total"] for r in rows)),
-        "eval_seconds": time.perf_counter() - t0,
-        "code": code_segments(rows, code),
-    }
-    (out / "result.json").write_text(json.dumps(result, indent=1))
-    print(
-        f"final controllers ({final['rollouts']} rollouts): eef distance {100 * final['final_eef_distance_m']:.2f} cm, "
-        f"grasp success {final['grasp_success']:.0%}; noise-free: {100 * final_mean['final_eef_distance_m']:.2f} cm, "
-        f"{final_mean['grasp_success']:.0%}. Run folder: {out}"
-    )
-    return 0
-
-
-def _finish_mdgps(algo, cfg, cfg_dict: dict, config_path: str, rows: list[dict], out: Path, setup_seconds: dict) -> int:
-    """Save the policy, record and evaluate it, write result.json and print the grasp success."""
-    import io
-
-    import torch
-
-    buf = io.BytesIO()
-    torch.save({"policy": algo.policy.state_dict(), "config": cfg_dict, "code": code_segments(rows, code_version())}, buf)
-    atomic_write_bytes(out / "policy.pt", buf.getvalue())
-    t0 = time.perf_counter()
-    final = algo.evaluate(recorder_dir=out / "recordings")
-    phases = ("t_sample", "t_grasp", "t_dynamics", "t_policy_fit", "t_trajopt", "t_sstep")
+    code = code_segments(rows, code)
     result = {
         "config": config_path,
         "dynamics": cfg.dynamics.kind,
-        "iterations": cfg.algorithm.iterations,
+        "iterations": a.iterations,
         "samples_used": algo.samples_used,
-        "final_policy": final,
-        "sstep_loss_last": rows[-1]["sstep_loss"],
-        "code": code_segments(rows, code_version()),
-        "seconds": {**setup_seconds, **{p[2:]: float(sum(r[p] for r in rows)) for p in phases}, "iterations": float(sum(r["t_total"] for r in rows)), "evaluation": time.perf_counter() - t0},
     }
-    (out / "result.json").write_text(json.dumps(result, indent=1))
-    per = ", ".join(f"{name} {v['grasp_success']:.0%} ({100 * v['final_eef_distance_m']:.1f} cm)" for name, v in final["per_object"].items())
-    print(f"trained policy, noise-free on the training placements: grasp success {final['grasp_success']:.0%} [{per}]. Run folder: {out}")
+    t0 = time.perf_counter()
+    if a.mode == "mdgps":
+        save_policy(out / "policy.pt", algo.policy, cfg_dict, code)
+        final = algo.evaluate(recording_dir=out / "recordings")
+        phases = ("t_sample", "t_grasp", "t_dynamics", "t_policy_fit", "t_trajopt", "t_sstep")
+        result |= {
+            "final_policy": final,
+            "sstep_loss_last": rows[-1]["sstep_loss"],
+            "code": code,
+            "seconds": {
+                **setup_seconds,
+                **{p[2:]: float(sum(r[p] for r in rows)) for p in phases},
+                "iterations": float(sum(r["t_total"] for r in rows)),
+                "evaluation": time.perf_counter() - t0,
+            },
+        }
+        per = ", ".join(
+            f"{n} {v['grasp_success']:.0%} ({100 * v['final_eef_distance_m']:.1f} cm)"
+            for n, v in final["per_object"].items()
+        )
+        summary = (
+            f"trained policy, noise-free on the training placements: grasp success {final['grasp_success']:.0%} [{per}]"
+        )
+    else:
+        final, final_mean = algo.evaluate(noisy=True), algo.evaluate()
+        result |= {
+            "final_rollouts": final,
+            "final_noise_free": final_mean,
+            "train_seconds": float(sum(r["t_total"] for r in rows)),
+            "eval_seconds": time.perf_counter() - t0,
+            "code": code,
+        }
+        summary = (
+            f"final controllers ({final['rollouts']} rollouts): "
+            f"eef distance {100 * final['final_eef_distance_m']:.2f} cm, grasp success {final['grasp_success']:.0%}; "
+            f"noise-free: {100 * final_mean['final_eef_distance_m']:.2f} cm, {final_mean['grasp_success']:.0%}"
+        )
+    atomic_write(out / "result.json", json.dumps(result, indent=1))
+    print(f"{summary}. Run folder: {out}")
+    return result
+
+
+@cli_main
+def main(argv: list[str] | None = None) -> int:
+    argv, overrides = split_cli_overrides(sys.argv[1:] if argv is None else argv)
+    p = argparse.ArgumentParser(
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="config keys (set in the TOML file or override any with --section.key VALUE):\n\n" + config_help(),
+    )
+    p.add_argument("--config", default=DEFAULT_CONFIG, help=f"TOML config (default {DEFAULT_CONFIG})")
+    p.add_argument("--dynamics", choices=list(KINDS), default=None, help="shorthand for --dynamics.kind")
+    p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<config name>[_<dynamics>])")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last complete iteration")
+    p.add_argument(
+        "--stop-after", type=int, default=None, help=argparse.SUPPRESS
+    )  # tests: simulate a kill after N iterations
+    args = p.parse_args(argv)
+    if args.dynamics:
+        overrides.append(f"dynamics.kind={args.dynamics}")
+    cfg = load_config(WorldConfig, args.config, overrides)
+    default_kind = DynamicsConfig().kind
+    name = Path(args.config).stem + (
+        "" if cfg.dynamics.kind == default_kind else "_" + cfg.dynamics.kind.replace("+", "_")
+    )
+    run_training(
+        cfg,
+        args.out or Path("runs") / name,
+        args.resume,
+        name=name,
+        config_path=args.config,
+        stop_after=args.stop_after,
+    )
     return 0
 
 

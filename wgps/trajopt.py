@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wgps.config import TrajOptConfig
 from wgps.controller import LinearGaussianController
 from wgps.dynamics.base import LinearDynamics
 from wgps.errors import WgpsError
@@ -20,30 +21,6 @@ from wgps.errors import WgpsError
 
 class TrajOptError(WgpsError):
     """The trajectory optimisation cannot proceed."""
-
-
-@dataclass
-class TrajOptConfig:
-    """Settings of the KL-constrained LQR step."""
-
-    kl_step: float = 0.2
-    """Base KL bound per time step (GPS's kl_step); the bound is kl_step x step multiplier x T."""
-    min_step_mult: float = 0.01
-    """Lower bound of the step multiplier."""
-    max_step_mult: float = 10.0
-    """Upper bound of the step multiplier."""
-    min_eta: float = 1e-8
-    """Smallest dual variable tried."""
-    max_eta: float = 1e16
-    """Largest dual variable before giving up."""
-    max_dual_iterations: int = 50
-    """Dual (eta) search iterations at most."""
-    entropy_multiplier: float = 1e-4
-    """GPS's max-entropy term: the cost is divided by (eta + this)."""
-    init_var: float = 1.0
-    """Variance of the initial controller's torque noise [(N m)^2]."""
-    init_pd_omega: float = 2.0
-    """Natural frequency [rad/s] of the initial controller's PD hold of the initial pose."""
 
 
 @dataclass
@@ -63,10 +40,14 @@ class TrajInfo:
     """[dX, dX] initial state covariance."""
 
 
-def init_controller(T: int, dX: int, q0: np.ndarray, inertia: np.ndarray, cfg: TrajOptConfig) -> LinearGaussianController:
+def init_controller(
+    T: int, dX: int, q0: np.ndarray, inertia: np.ndarray, cfg: TrajOptConfig
+) -> LinearGaussianController:
     """A noisy PD hold of the initial pose q0 (gains from the arm's diagonal inertia), around gravity compensation."""
     w = cfg.init_pd_omega
-    ctrl = LinearGaussianController.joint_pd(T, dX, q0, inertia * w * w, 2.0 * w * inertia, noise_std=np.sqrt(cfg.init_var))
+    ctrl = LinearGaussianController.joint_pd(
+        T, dX, q0, inertia * w * w, 2.0 * w * inertia, noise_std=np.sqrt(cfg.init_var)
+    )
     return ctrl
 
 
@@ -93,7 +74,9 @@ def forward(ctrl: LinearGaussianController, info: TrajInfo) -> tuple[np.ndarray,
     return mu, sigma
 
 
-def kl_divergence(mu: np.ndarray, sigma: np.ndarray, new: LinearGaussianController, ref: LinearGaussianController) -> float:
+def kl_divergence(
+    mu: np.ndarray, sigma: np.ndarray, new: LinearGaussianController, ref: LinearGaussianController
+) -> float:
     """KL(new || ref) summed over t, under new's state distribution (GPS's traj_distr_kl)."""
     T = mu.shape[0]
     dU = new.k.shape[1]
@@ -135,7 +118,9 @@ def _kl_cost_terms(ref: LinearGaussianController, dX: int):
     return Cm, cv
 
 
-def backward(info: TrajInfo, ref: LinearGaussianController, eta: float, cfg: TrajOptConfig) -> tuple[LinearGaussianController, float]:
+def backward(
+    info: TrajInfo, ref: LinearGaussianController, eta: float, cfg: TrajOptConfig
+) -> tuple[LinearGaussianController, float]:
     """LQR backward pass on cost / (eta + m) + eta / (eta + m) * KL terms; raises eta where Q_uu is not PD."""
     dyn = info.dynamics
     T, dX, dU = dyn.T, dyn.dX, dyn.dU
@@ -224,11 +209,15 @@ def estimate_cost(ctrl: LinearGaussianController, info: TrajInfo) -> float:
     mu, sigma = forward(ctrl, info)
     total = 0.0
     for t in range(mu.shape[0]):
-        total += 0.5 * mu[t] @ info.Cm[t] @ mu[t] + mu[t] @ info.cv[t] + info.cc[t] + 0.5 * np.sum(info.Cm[t] * sigma[t])
+        total += (
+            0.5 * mu[t] @ info.Cm[t] @ mu[t] + mu[t] @ info.cv[t] + info.cc[t] + 0.5 * np.sum(info.Cm[t] * sigma[t])
+        )
     return float(total)
 
 
-def new_step_multiplier(prev_cost: float, predicted_cost: float, actual_cost: float, step_mult: float, cfg: TrajOptConfig) -> float:
+def new_step_multiplier(
+    prev_cost: float, predicted_cost: float, actual_cost: float, step_mult: float, cfg: TrajOptConfig
+) -> float:
     """GPS's rule: grow the step when the model predicted the improvement well, shrink it when not."""
     predicted_impr = prev_cost - predicted_cost
     actual_impr = prev_cost - actual_cost

@@ -15,14 +15,21 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import newton
 import numpy as np
 import warp as wp
 
-import newton
 from wgps.config import WorldConfig
 from wgps.errors import SimulationError, WgpsError
 from wgps.grasp.planner import GraspPosture, plan_grasp
-from wgps.scene.robot import ARM_JOINTS, FINGER_JOINTS, HAND_BODY, GripperGeometry, build_right_arm_urdf, find_package_urdf
+from wgps.scene.robot import (
+    ARM_JOINTS,
+    FINGER_JOINTS,
+    HAND_BODY,
+    GripperGeometry,
+    build_right_arm_urdf,
+    find_package_urdf,
+)
 from wgps.scene.stage import OBJECT_PRIM, TaskScene, load_task
 from wgps.transforms import matrix_from_quat, quat_from_matrix, to_wp_transform
 
@@ -88,13 +95,13 @@ class GraspOutcome:
     """[W] displacement of the object in the gripper frame from closed to the end [m]."""
 
 
-
 def random_conditions(n: int, spread: float, rng: np.random.Generator) -> np.ndarray:
     """[n, 3] random placements [dx, dy, yaw]: offsets up to ``spread`` m in x and y, any yaw in [0, pi)."""
     c = np.zeros((n, 3))
     c[:, :2] = rng.uniform(-spread, spread, (n, 2))
     c[:, 2] = rng.uniform(0.0, np.pi, n)
     return c
+
 
 class World:
     """W worlds of the grasping task, stepped together in one Newton model.
@@ -104,9 +111,22 @@ class World:
         num_worlds: W, the number of worlds (conditions x samples).
         task: an already loaded task stage (else read from ``cfg.scene``).
         requires_grad: allocate gradients (for linearising the step through ``wp.Tape``).
+
+    Besides the episode (``reset``, ``step``, ``state``, ``render``, ``grasp``) a World offers the
+    surface that linearises its step (:mod:`wgps.dynamics.analytic`): :meth:`replica` (more worlds
+    of the same task, nothing reloaded), :meth:`place_joint_state`, :meth:`collide`,
+    :meth:`gravity_into`, :meth:`launch_actuation`, :meth:`launch_eef_terms`, :meth:`actuate` and
+    :meth:`simulate`.
     """
 
-    def __init__(self, cfg: WorldConfig, num_worlds: int = 1, task: TaskScene | None = None, requires_grad: bool = False):
+    def __init__(
+        self,
+        cfg: WorldConfig,
+        num_worlds: int = 1,
+        task: TaskScene | None = None,
+        requires_grad: bool = False,
+        _template: tuple | None = None,
+    ):
         if num_worlds < 1:
             raise WgpsError(f"num_worlds must be >= 1, got {num_worlds}")
         self.cfg = cfg.validate()
@@ -118,7 +138,12 @@ class World:
         self.gripper = GripperGeometry(pad_tilt=math.radians(cfg.gripper.pad_tilt_deg))
         self.dt = 1.0 / cfg.sim.control_hz
 
-        single, info = self._build_single_world()
+        if _template is None:
+            _template = self._build_single_world()
+        else:
+            self.robot = _template[2]
+        self._template = _template
+        single, info = _template[:2]
         builder = newton.ModelBuilder()
         builder.replicate(single, copy_count=W)
         self.model = builder.finalize(device=self.device, requires_grad=requires_grad)
@@ -173,7 +198,12 @@ class World:
             b.shape_material_kf[i] = cfg.sim.contact_kf
             if i < n_robot_shapes:
                 b.shape_material_mu[i] = cfg.sim.contact_mu
-        return b, result
+        return b, result, self.robot
+
+    def replica(self, num_worlds: int, requires_grad: bool = False) -> World:
+        """A World of the same task and config with ``num_worlds`` worlds, built from this one's
+        single-world template (no USD or URDF is read again)."""
+        return World(self.cfg, num_worlds, task=self.task, requires_grad=requires_grad, _template=self._template)
 
     def _index(self, single: newton.ModelBuilder, info: dict):
         names = [label.split("/")[-1] for label in single.joint_label]
@@ -315,21 +345,35 @@ class World:
         self.t = 0
         return self.state()
 
-    def _physics(self, substeps: int, collide_every: int = 1):
+    def simulate(self, substeps: int, collide_every: int = 1):
+        """Advance one control step of ``substeps`` physics substeps with the current control,
+        detecting contacts every ``collide_every`` substeps."""
         dt = self.dt / substeps
         for i in range(substeps):
             self.state_0.clear_forces()
             if i % collide_every == 0:
-                self.collision.collide(self.state_0, self.contacts)
+                self.collide(self.state_0)
             self.solver.step(self.state_0, self.state_1, self.control, self.contacts, dt)
             self.state_0, self.state_1 = self.state_1, self.state_0
         if self.recorder is not None:
             self.recorder.frame()
 
     def _compute_gravity(self):
-        newton.eval_inverse_dynamics_passive(self.model, self.state_0, gravity_force=self._gravity, mask=self._arm_mask)
+        self.gravity_into(self.state_0, self._gravity)
 
-    def _actuate(self, u: np.ndarray | None):
+    def gravity_into(self, state, out: wp.array) -> None:
+        """g(q) of the arm at ``state`` into ``out`` [joint dofs] (Newton's inverse dynamics: not
+        differentiable, its adjoints are wrong; differentiate g by the chain rule instead)."""
+        newton.eval_inverse_dynamics_passive(self.model, state, gravity_force=out, mask=self._arm_mask)
+
+    def collide(self, state):
+        """Detect the contacts at ``state``; returns the World's contact set (used by the next steps)."""
+        self.collision.collide(state, self.contacts)
+        return self.contacts
+
+    def actuate(self, u: np.ndarray | None):
+        """Set the joint forces for torques ``u: [W, 7]`` [N m] on top of g(q), clipped to the effort
+        limits (``None``: no arm torque, e.g. while position-held); the fingers get their phase's force."""
         if u is None:
             self._u.zero_()
         else:
@@ -337,23 +381,30 @@ class World:
             if u.shape != (self.num_worlds, DQ):
                 raise WgpsError(f"torques must be [{self.num_worlds}, {DQ}], got {u.shape}")
             if not np.isfinite(u).all():
-                raise WgpsError(f"non-finite torque command in world(s) {np.flatnonzero(~np.isfinite(u).all(axis=1)).tolist()}")
+                raise WgpsError(
+                    f"non-finite torque command in world(s) {np.flatnonzero(~np.isfinite(u).all(axis=1)).tolist()}"
+                )
             self._u.assign(u)
-        scale = 1.0 if self.cfg.sim.gravity_compensation else 0.0
-        if scale:
+        if self.cfg.sim.gravity_compensation:
             self._compute_gravity()
+        self.launch_actuation(self._u, self._gravity, self.control.joint_f, self._finger_f)
+
+    def launch_actuation(self, u: wp.array, gravity: wp.array, joint_f: wp.array, finger_force: float = 0.0) -> None:
+        """The actuation kernel (differentiable, records on a ``wp.Tape``): ``joint_f`` = clip(``u``
+        [W, 7]) + g(q) from ``gravity`` [joint dofs] for the arm, ``finger_force`` [N] for the fingers."""
+        scale = 1.0 if self.cfg.sim.gravity_compensation else 0.0
         wp.launch(
             _actuate,
             dim=(self.num_worlds, DQ),
-            inputs=[self._u, self._gravity, self._arm_dofs_wp, self._effort_wp, scale, self._finger_dofs_wp, self._finger_f],
-            outputs=[self.control.joint_f],
+            inputs=[u, gravity, self._arm_dofs_wp, self._effort_wp, scale, self._finger_dofs_wp, finger_force],
+            outputs=[joint_f],
             device=self.device,
         )
 
     def step(self, u: np.ndarray) -> np.ndarray:
         """Apply torques ``u: [W, 7]`` [N m] (on top of gravity compensation) for one control step."""
-        self._actuate(u)
-        self._physics(self.cfg.sim.substeps, self.cfg.sim.collide_every)
+        self.actuate(u)
+        self.simulate(self.cfg.sim.substeps, self.cfg.sim.collide_every)
         self.t += 1
         return self.state()
 
@@ -373,14 +424,29 @@ class World:
 
     def eef_state(self) -> np.ndarray:
         """[W, 18]: the 3 gripper points minus their targets [m], then their velocities [m/s]."""
+        self.launch_eef_terms(self.state_0, self._eef)
+        return self._eef.numpy().astype(np.float64)
+
+    def launch_eef_terms(self, state, out: wp.array) -> None:
+        """The eef terms [W, 18] of ``state`` (body poses and velocities) into ``out``; differentiable."""
         wp.launch(
             _eef_state,
             dim=(self.num_worlds, N_POINTS),
-            inputs=[self.state_0.body_q, self.state_0.body_qd, self.model.body_com, self._hand_wp, self._points_wp, self._targets],
-            outputs=[self._eef],
+            inputs=[state.body_q, state.body_qd, self.model.body_com, self._hand_wp, self._points_wp, self._targets],
+            outputs=[out],
             device=self.device,
         )
-        return self._eef.numpy().astype(np.float64)
+
+    def place_joint_state(self, q: np.ndarray, qd: np.ndarray, state) -> None:
+        """Write arm positions ``q`` and velocities ``qd`` [W, 7] into ``state`` (everything else as in
+        ``state_0``: object, fingers) and update its body poses by forward kinematics."""
+        jq = self.state_0.joint_q.numpy()
+        jqd = self.state_0.joint_qd.numpy()
+        jq[self.arm_coords] = q
+        jqd[self.arm_dofs] = qd
+        state.joint_q.assign(jq)
+        state.joint_qd.assign(jqd)
+        newton.eval_fk(self.model, state.joint_q, state.joint_qd, state)
 
     def state(self) -> np.ndarray:
         """x: [W, 32] = [q, qdot, eef point errors, their velocities]."""
@@ -412,7 +478,11 @@ class World:
     def mass_matrix(self) -> np.ndarray:
         """[W, 7, 7] joint-space mass matrix of the arm (armature included) [kg m^2]."""
         m = self.model
-        M = wp.zeros((m.articulation_count, m.max_dofs_per_articulation, m.max_dofs_per_articulation), dtype=float, device=self.device)
+        M = wp.zeros(
+            (m.articulation_count, m.max_dofs_per_articulation, m.max_dofs_per_articulation),
+            dtype=float,
+            device=self.device,
+        )
         newton.eval_inverse_dynamics_passive(m, self.state_0, mass_matrix=M, mask=self._arm_mask)
         arts = np.flatnonzero(self._is_arm_articulation)
         local = self.arm_dofs[0] - self.arm_dofs[0].min()
@@ -451,16 +521,16 @@ class World:
         self._set_targets(q_now, 0.0)
         self._finger_f = -g.grip_force
         for _ in range(cfg.close_steps):
-            self._actuate(None)
-            self._physics(subs)
+            self.actuate(None)
+            self.simulate(subs)
         self._check_finite(self.state_0.joint_q.numpy()[None], "joint positions")
         held_0 = self._object_in_tool()
         for k in range(cfg.return_steps + cfg.hold_steps):
             s = min(1.0, (k + 1) / cfg.return_steps)
             blend = 0.5 - 0.5 * math.cos(math.pi * s)
             self._set_targets(q_now + blend * (self.initial_q - q_now), 0.0)
-            self._actuate(None)
-            self._physics(subs)
+            self.actuate(None)
+            self.simulate(subs)
         self._check_finite(self.state_0.joint_q.numpy()[None], "joint positions")
         held_1 = self._object_in_tool()
         lift = self._object_bottom() - self.task.table_top_z
@@ -501,7 +571,9 @@ class World:
             light = wp.vec3f(*self.task.light_direction.astype(np.float32))
             sensor.create_default_light(enable_shadows=cc.shadows, direction=light)
             sensor.default_render_config.enable_shadows = cc.shadows
-            rays = SensorCamera.compute_camera_rays_pinhole(cc.width, cc.height, camera_fov=cam.vertical_fov, device=self.device)
+            rays = SensorCamera.compute_camera_rays_pinhole(
+                cc.width, cc.height, camera_fov=cam.vertical_fov, device=self.device
+            )
             pose = to_wp_transform(cam.camera_to_world)
             transforms = wp.array([pose] * self.num_worlds, dtype=wp.transformf, device=self.device)
             image = sensor.allocate_image_color(self.num_worlds, cc.width, cc.height)
@@ -517,5 +589,5 @@ def _device_available(name: str) -> bool:
     try:
         wp.get_device(name)
         return True
-    except Exception:
+    except Exception:  # noqa: BLE001 -- Warp raises a bare Exception for an unknown device
         return False

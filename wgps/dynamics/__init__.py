@@ -1,24 +1,34 @@
-"""Linear-Gaussian dynamics for the trajectory optimiser: analytic, fitted, analytic+fitted."""
+"""Linear-Gaussian dynamics for the trajectory optimiser: analytic, fitted, analytic+fitted.
+
+:func:`make_dynamics` is the one way to get a model; the algorithm never asks which kind it got.
+"""
 
 from __future__ import annotations
 
 from wgps.dynamics.base import Dynamics, DynamicsError, LinearDynamics
 
-
-def make_dynamics(cfg, horizon: int | None = None) -> Dynamics:
-    """The dynamics named by ``cfg.dynamics.kind`` for trajectories of ``horizon`` steps."""
-    from wgps.dynamics.fitted import AnalyticFittedDynamics, FittedDynamics
-
-    d = cfg.dynamics
-    T = horizon or cfg.sim.horizon
-    if d.kind == "fitted":
-        return FittedDynamics(d, seed=cfg.seed)
-    from wgps.dynamics.analytic import AnalyticDynamics
-
-    analytic = AnalyticDynamics(cfg, T, mode=d.analytic_mode, covar_floor=d.covar_floor, fd_eps=d.fd_eps)
-    if d.kind == "analytic":
-        return analytic
-    return AnalyticFittedDynamics(analytic, prior_samples=d.analytic_prior_samples)
+#: ``dynamics.kind`` -> (module, class) of its implementation.
+KINDS = {
+    "analytic": ("wgps.dynamics.analytic", "AnalyticDynamics"),
+    "fitted": ("wgps.dynamics.fitted", "FittedDynamics"),
+    "analytic+fitted": ("wgps.dynamics.fitted", "AnalyticFittedDynamics"),
+}
 
 
-__all__ = ["Dynamics", "DynamicsError", "LinearDynamics", "make_dynamics"]
+def dynamics_class(kind: str) -> type[Dynamics]:
+    """The implementation of ``dynamics.kind = kind`` (imported on demand: the analytic one needs Warp)."""
+    import importlib
+
+    if kind not in KINDS:
+        raise DynamicsError(f"unknown dynamics kind {kind!r}: expected one of {', '.join(KINDS)}")
+    module, name = KINDS[kind]
+    return getattr(importlib.import_module(module), name)
+
+
+def make_dynamics(cfg, world, horizon: int | None = None) -> Dynamics:
+    """The dynamics ``cfg.dynamics.kind`` names, linearising ``world``'s step (a World of the object),
+    for trajectories of ``horizon`` steps (default ``cfg.sim.horizon``)."""
+    return dynamics_class(cfg.dynamics.kind).build(cfg, world, horizon or cfg.sim.horizon)
+
+
+__all__ = ["KINDS", "Dynamics", "DynamicsError", "LinearDynamics", "dynamics_class", "make_dynamics"]

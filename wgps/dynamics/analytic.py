@@ -22,15 +22,15 @@ from __future__ import annotations
 
 import sys
 
+import newton
 import numpy as np
 import warp as wp
 
-import newton
 from wgps.config import WorldConfig
 from wgps.dynamics.base import Dynamics, DynamicsError, LinearDynamics, residual_covariance
 from wgps.errors import SimulationError
 from wgps.samples import Samples
-from wgps.world import DQ, DX, World, _actuate, _eef_state
+from wgps.world import DQ, DX, World
 
 DU = DQ
 
@@ -79,28 +79,29 @@ class StepLinearizer:
     """Jacobians of one control step at many (x, u) points, as worlds of one Newton model.
 
     Args:
-        cfg: the world config (its substeps, solver and contact settings are linearised).
+        world: the World whose step is linearised; its :meth:`~wgps.world.World.replica` holds the points.
         num_points: how many (x, u) points are linearised together (T - 1 for a trajectory).
         mode: ``"tape"`` (reverse mode through ``wp.Tape``) or ``"fd"`` (one-sided differences).
         fd_eps: perturbation of the ``"fd"`` mode [rad, rad/s, N m].
     """
 
-    def __init__(self, cfg: WorldConfig, num_points: int, mode: str = "tape", fd_eps: float = 1e-3):
+    def __init__(self, world: World, num_points: int, mode: str = "tape", fd_eps: float = 1e-3):
         if mode not in ("tape", "fd"):
             raise DynamicsError(f"analytic mode must be 'tape' or 'fd', got {mode!r}")
         self.mode, self.fd_eps, self.P = mode, fd_eps, num_points
         n_worlds = num_points if mode == "tape" else num_points * (1 + 2 * DQ + DU)
-        self.world = World(cfg, num_worlds=n_worlds, requires_grad=(mode == "tape"))
-        w = self.world
-        self.substeps = cfg.sim.substeps
+        self.world = w = world.replica(n_worlds, requires_grad=(mode == "tape"))
+        self.substeps = w.cfg.sim.substeps
         d = w.device
         self._coords = wp.array(w.arm_coords.astype(np.int32), dtype=int, device=d)
         self._dofs = wp.array(w.arm_dofs.astype(np.int32), dtype=int, device=d)
+        self._condition = None
         if mode == "tape":
             m = w.model
             self.states = [m.state(requires_grad=True) for _ in range(self.substeps + 1)]
             self.solvers = [
-                newton.solvers.SolverFeatherstone(m, use_tile_gemm=cfg.sim.use_tile_gemm) for _ in range(self.substeps)
+                newton.solvers.SolverFeatherstone(m, use_tile_gemm=w.cfg.sim.use_tile_gemm)
+                for _ in range(self.substeps)
             ]
             self.control = m.control(requires_grad=True)
             self.u = wp.zeros((n_worlds, DU), dtype=float, device=d, requires_grad=True)
@@ -114,42 +115,30 @@ class StepLinearizer:
     def _place(self, q: np.ndarray, qd: np.ndarray, condition: np.ndarray, state):
         w = self.world
         key = tuple(np.round(condition, 9))
-        if getattr(self, "_condition", None) != key:
+        if self._condition != key:
             w.reset(np.repeat(condition[None], w.num_worlds, axis=0))
             self._condition = key
-        jq = w.state_0.joint_q.numpy()
-        jqd = w.state_0.joint_qd.numpy()
-        jq[w.arm_coords] = q
-        jqd[w.arm_dofs] = qd
-        state.joint_q.assign(jq)
-        state.joint_qd.assign(jqd)
-        newton.eval_fk(w.model, state.joint_q, state.joint_qd, state)
+        w.place_joint_state(q, qd, state)
 
     # -- tape --------------------------------------------------------------------------------
 
     def _forward_tape(self, u: np.ndarray):
-        w, m = self.world, self.world.model
+        w = self.world
         s0 = self.states[0]
-        w.collision.collide(s0, w.contacts)  # contact set frozen over the control step
+        contacts = w.collide(s0)  # contact set frozen over the control step
         self.u.assign(u.astype(np.float32))
         self.control.joint_target_q.assign(w.control.joint_target_q)
         if w.cfg.sim.gravity_compensation:
             # Off the tape: Newton's inverse-dynamics kernels give wrong adjoints, so dg/dq is
             # added by the chain rule in _linearize_tape.
-            newton.eval_inverse_dynamics_passive(m, s0, gravity_force=self.gravity, mask=w._arm_mask)
+            w.gravity_into(s0, self.gravity)
         tape = wp.Tape()
         with tape:
-            wp.launch(
-                _actuate,
-                dim=(w.num_worlds, DQ),
-                inputs=[self.u, self.gravity, w._arm_dofs_wp, w._effort_wp, 1.0 if w.cfg.sim.gravity_compensation else 0.0, w._finger_dofs_wp, 0.0],
-                outputs=[self.control.joint_f],
-                device=w.device,
-            )
+            w.launch_actuation(self.u, self.gravity, self.control.joint_f)
             dt = w.dt / self.substeps
             for k in range(self.substeps):
                 self.states[k].clear_forces()
-                self.solvers[k].step(self.states[k], self.states[k + 1], self.control, w.contacts, dt)
+                self.solvers[k].step(self.states[k], self.states[k + 1], self.control, contacts, dt)
             wp.launch(
                 _gather_joint_state,
                 dim=(w.num_worlds, DQ),
@@ -172,13 +161,7 @@ class StepLinearizer:
         tape = wp.Tape()
         with tape:
             newton.eval_fk(m, jq_wp, jqd_wp, s)
-            wp.launch(
-                _eef_state,
-                dim=(w.num_worlds, 3),
-                inputs=[s.body_q, s.body_qd, m.body_com, w._hand_wp, w._points_wp, w._targets],
-                outputs=[self.eef],
-                device=w.device,
-            )
+            w.launch_eef_terms(s, self.eef)
         e = self.eef.numpy().astype(np.float64)
         J = np.zeros((w.num_worlds, 18, 2 * DQ))
         for row in range(18):
@@ -240,8 +223,8 @@ class StepLinearizer:
         Z = Z.reshape(P * (1 + n_in), n_in)
         self._place(Z[:, :DQ], Z[:, DQ : 2 * DQ], condition, w.state_0)
         # Contacts detected once per control step, as on the tape (collision is ~40% of a substep).
-        w._actuate(Z[:, 2 * DQ :])
-        w._physics(self.substeps, collide_every=self.substeps)
+        w.actuate(Z[:, 2 * DQ :])
+        w.simulate(self.substeps, collide_every=self.substeps)
         x1 = w.state().reshape(P, 1 + n_in, DX)
         base = x1[:, 0]
         J = (x1[:, 1:] - base[:, None]).transpose(0, 2, 1) / eps  # [P, 32, 21]
@@ -256,7 +239,9 @@ class StepLinearizer:
         which carry their whole effect.
         """
         if x.shape != (self.P, DX) or u.shape != (self.P, DU):
-            raise DynamicsError(f"linearize expects x [{self.P}, {DX}] and u [{self.P}, {DU}], got {x.shape}, {u.shape}")
+            raise DynamicsError(
+                f"linearize expects x [{self.P}, {DX}] and u [{self.P}, {DU}], got {x.shape}, {u.shape}"
+            )
         q, qd = x[:, :DQ], x[:, DQ : 2 * DQ]
         Fm = np.zeros((self.P, DX, DX + DU))
         if self.mode == "tape":
@@ -279,21 +264,29 @@ class AnalyticDynamics(Dynamics):
     The mean trajectory is the centre of the Gaussian trajectory distribution the trajectory
     optimiser works with; linearising each sample instead would cost N times as much.
     ``dyn_covar`` is the covariance of the samples' one-step residuals under the linear model
-    (shrunk towards its time average) plus ``covar_floor * I``.
+    (shrunk towards its time average) plus ``covar_floor * I``. Stateless between fits, so one
+    instance serves every condition of its World.
     """
 
-    def __init__(self, cfg: WorldConfig, horizon: int, mode: str = "tape", covar_floor: float = 1e-6, fd_eps: float = 1e-3):
-        self.cfg = cfg
-        self.linearizer = StepLinearizer(cfg, horizon - 1, mode=mode, fd_eps=fd_eps)
+    shared = True
+
+    def __init__(self, world: World, horizon: int, mode: str = "tape", covar_floor: float = 1e-6, fd_eps: float = 1e-3):
+        self.linearizer = StepLinearizer(world, horizon - 1, mode=mode, fd_eps=fd_eps)
         self.covar_floor = covar_floor
         self.repaired_steps = 0
         """How many diverged step Jacobians were replaced by a neighbour's, over all fits."""
-        self.conditions = np.asarray(cfg.scene.conditions, dtype=np.float64)
+
+    @classmethod
+    def build(cls, cfg: WorldConfig, world: World, horizon: int) -> AnalyticDynamics:
+        d = cfg.dynamics
+        return cls(world, horizon, mode=d.analytic_mode, covar_floor=d.covar_floor, fd_eps=d.fd_eps)
 
     def linearize_mean(self, samples: Samples) -> tuple[np.ndarray, np.ndarray]:
         """Fm [T, dX, dX+dU] and fv [T, dX] around the mean of ``samples`` (one condition)."""
-        if samples.condition is None:
-            raise DynamicsError("analytic dynamics needs samples.condition (the object placement)")
+        if samples.condition is None or samples.placement is None:
+            raise DynamicsError(
+                "analytic dynamics needs samples.condition and samples.placement (the object placement)"
+            )
         cond = np.unique(samples.condition)
         if len(cond) != 1:
             raise DynamicsError(f"fit dynamics per condition: samples span conditions {cond.tolist()}")
@@ -301,13 +294,17 @@ class AnalyticDynamics(Dynamics):
         if T - 1 != self.linearizer.P:
             raise DynamicsError(f"analytic dynamics was built for T = {self.linearizer.P + 1}, samples have T = {T}")
         xbar, ubar = samples.x.mean(axis=0), samples.u.mean(axis=0)
-        x_next, F = self.linearizer.linearize(xbar[:-1], ubar[:-1], self.conditions[int(cond[0]) % len(self.conditions)])
+        x_next, F = self.linearizer.linearize(xbar[:-1], ubar[:-1], samples.placement[0])
         if not np.isfinite(x_next).all():
             raise SimulationError("the simulation produced non-finite states while linearising the mean trajectory")
         F, bad = repair_diverged_steps(F)
         if len(bad):
             self.repaired_steps += len(bad)
-            print(f"note: analytic dynamics: the tape's Jacobian diverged at t = {bad.tolist()}; using the nearest step's", file=sys.stderr)
+            print(
+                f"note: analytic dynamics: the tape's Jacobian diverged at t = {bad.tolist()}; "
+                "using the nearest step's",
+                file=sys.stderr,
+            )
         Fm = np.concatenate([F, F[-1:]], axis=0)
         xu = np.concatenate([xbar, ubar], axis=1)
         fv = np.zeros((T, samples.dX))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -53,20 +54,44 @@ class LinearDynamics:
     def check(self) -> LinearDynamics:
         T, dX, dXU = self.Fm.shape
         if self.fv.shape != (T, dX) or self.dyn_covar.shape != (T, dX, dX) or dXU <= dX:
-            raise DynamicsError(f"inconsistent LinearDynamics shapes {self.Fm.shape}, {self.fv.shape}, {self.dyn_covar.shape}")
+            raise DynamicsError(
+                f"inconsistent LinearDynamics shapes {self.Fm.shape}, {self.fv.shape}, {self.dyn_covar.shape}"
+            )
         if not (np.isfinite(self.Fm).all() and np.isfinite(self.fv).all() and np.isfinite(self.dyn_covar).all()):
             raise DynamicsError("dynamics fit produced non-finite values")
         return self
 
 
 class Dynamics(ABC):
-    """Fits :class:`LinearDynamics` to samples; the implementations are interchangeable."""
+    """Fits :class:`LinearDynamics` to samples; the implementations are interchangeable.
+
+    Each is built by :func:`wgps.dynamics.make_dynamics` through its ``build(cfg, world, horizon)``
+    and owns whatever it keeps between fits (``state_dict`` / ``load_state_dict``, part of a
+    training checkpoint). ``shared`` says whether one instance may serve every condition of a World
+    (nothing kept between fits); otherwise each condition gets its own.
+    """
+
+    shared: ClassVar[bool] = False
+
+    @classmethod
+    @abstractmethod
+    def build(cls, cfg, world, horizon: int) -> Dynamics:
+        """The model for ``cfg`` (a WorldConfig), linearising ``world``'s step over ``horizon`` steps."""
 
     @abstractmethod
     def fit(self, samples: Samples) -> LinearDynamics: ...
 
+    def state_dict(self) -> dict:
+        """What this model keeps between fits, to resume exactly (nothing by default)."""
+        return {}
 
-def residual_covariance(dyn_Fm: np.ndarray, dyn_fv: np.ndarray, samples: Samples, floor: float, prior_strength: float = 1.0) -> np.ndarray:
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` returned."""
+
+
+def residual_covariance(
+    dyn_Fm: np.ndarray, dyn_fv: np.ndarray, samples: Samples, floor: float, prior_strength: float = 1.0
+) -> np.ndarray:
     """[T, dX, dX] covariance of the one-step residuals of ``samples`` under (Fm, fv), plus ``floor * I``.
 
     With N samples the per-step estimate is shrunk towards the time-average of all steps (weight

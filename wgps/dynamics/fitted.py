@@ -103,12 +103,26 @@ def _check_samples(samples: Samples, what: str) -> None:
 
 
 class FittedDynamics(Dynamics):
-    """GPS's linear regression per time step with a GMM prior over a buffer of recent samples."""
+    """GPS's linear regression per time step with a GMM prior over a buffer of recent samples.
+
+    The buffer and the mixture's random state are kept between fits: one instance per condition.
+    """
 
     def __init__(self, cfg: DynamicsConfig | None = None, seed: int = 0):
         self.cfg = cfg or DynamicsConfig(kind="fitted")
         self.buffer: list[Samples] = []
         self.gmm = GMM(seed, self.cfg.regularization)
+
+    @classmethod
+    def build(cls, cfg, world, horizon: int) -> FittedDynamics:
+        return cls(cfg.dynamics, seed=cfg.seed)
+
+    def state_dict(self) -> dict:
+        return {"buffer": list(self.buffer), "gmm_rng": self.gmm.rng.bit_generator.state}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.buffer = list(state["buffer"])
+        self.gmm.rng.bit_generator.state = state["gmm_rng"]
 
     def update_prior(self, samples: Samples) -> None:
         c = self.cfg
@@ -171,10 +185,23 @@ class AnalyticFittedDynamics(Dynamics):
     shrunk towards the analytic model's.
     """
 
+    shared = True
+
     def __init__(self, analytic, prior_samples: float = 20.0, regularization: float = 1e-6):
         self.analytic = analytic
         self.prior_samples = prior_samples
         self.reg = regularization
+
+    @classmethod
+    def build(cls, cfg, world, horizon: int) -> AnalyticFittedDynamics:
+        from wgps.dynamics.analytic import AnalyticDynamics
+
+        d = cfg.dynamics
+        return cls(
+            AnalyticDynamics.build(cfg, world, horizon),
+            prior_samples=d.analytic_prior_samples,
+            regularization=d.regularization,
+        )
 
     def fit(self, samples: Samples) -> LinearDynamics:
         _check_samples(samples, "analytic+fitted dynamics")

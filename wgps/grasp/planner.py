@@ -92,7 +92,9 @@ def _closing_and_width(fit: PrimitiveFit, R: np.ndarray) -> tuple[np.ndarray, fl
     return closing, float(extents[narrow]), half_height
 
 
-def plan_grasp(mesh: trimesh.Trimesh, object_pose: np.ndarray, table_top_z: float, gripper: GripperGeometry) -> GraspPosture:
+def plan_grasp(
+    mesh: trimesh.Trimesh, object_pose: np.ndarray, table_top_z: float, gripper: GripperGeometry
+) -> GraspPosture:
     """Top-down grasp of ``mesh`` (object frame) placed at ``object_pose`` ([4, 4], world), on its best primitive."""
     fit = best_primitive(mesh)
     P = object_pose @ fit.pose

@@ -2,11 +2,12 @@
 
 Each primitive is the smallest of its kind enclosing the mesh. Cylinders and boxes are fitted
 twice, upright (axis along the mesh's z, the table normal for an object at rest: minimum enclosing
-circle of the footprint, or its bounding rectangle across the narrowest width) and free (trimesh's minimum bounding cylinder, minimum-volume
-oriented box); the free variant is kept only if its error is below ``UPRIGHT_PREFERENCE`` times
-the upright one's, because the grasp is top-down on an object resting on the table. The fit error is the symmetric mean
-surface distance [m] between the mesh and the primitive, from points sampled on both surfaces: a
-box gets ~0 on a box, a cylinder on a cylinder, and a duck whichever hugs it best.
+circle of the footprint, or its bounding rectangle across the narrowest width) and free (trimesh's
+minimum bounding cylinder, minimum-volume oriented box); the free variant is kept only if its error
+is below ``UPRIGHT_PREFERENCE`` times the upright one's, because the grasp is top-down on an object
+resting on the table. The fit error is the symmetric mean surface distance [m] between the mesh and
+the primitive, from points sampled on both surfaces: a box gets ~0 on a box, a cylinder on a
+cylinder, and a duck whichever hugs it best.
 """
 
 from __future__ import annotations
@@ -51,7 +52,8 @@ class PrimitiveFit:
     def describe(self) -> str:
         if self.kind == "cylinder":
             axis = self.pose[:3, 2]
-            dims = f"r {100 * self.size['radius']:.1f} cm, h {100 * self.size['height']:.1f} cm, axis ({axis[0]:+.2f}, {axis[1]:+.2f}, {axis[2]:+.2f})"
+            r, h = 100 * self.size["radius"], 100 * self.size["height"]
+            dims = f"r {r:.1f} cm, h {h:.1f} cm, axis ({axis[0]:+.2f}, {axis[1]:+.2f}, {axis[2]:+.2f})"
         elif self.kind == "box":
             dims = "extents " + " x ".join(f"{100 * e:.1f}" for e in self.size["extents"]) + " cm"
         else:
@@ -89,7 +91,9 @@ def _upright_box(points: np.ndarray, samples: int = 180) -> PrimitiveFit:
     pose[:2, 0], pose[:2, 1] = u, v
     pose[:2, 3] = u * 0.5 * (pu.max() + pu.min()) + v * 0.5 * (pv.max() + pv.min())
     pose[2, 3] = 0.5 * (lo + hi)
-    return PrimitiveFit("box", pose, {"extents": np.array([pu.max() - pu.min(), pv.max() - pv.min(), hi - lo], dtype=float)})
+    return PrimitiveFit(
+        "box", pose, {"extents": np.array([pu.max() - pu.min(), pv.max() - pv.min(), hi - lo], dtype=float)}
+    )
 
 
 def fit_primitives(mesh: trimesh.Trimesh) -> list[PrimitiveFit]:
@@ -103,7 +107,11 @@ def fit_primitives(mesh: trimesh.Trimesh) -> list[PrimitiveFit]:
     sphere_pose[:3, 3] = centre
     candidates = [
         _upright_cylinder(points),
-        PrimitiveFit("cylinder", np.asarray(cyl["transform"], dtype=float), {"radius": float(cyl["radius"]), "height": float(cyl["height"])}),
+        PrimitiveFit(
+            "cylinder",
+            np.asarray(cyl["transform"], dtype=float),
+            {"radius": float(cyl["radius"]), "height": float(cyl["height"])},
+        ),
         _upright_box(points),
         PrimitiveFit("box", np.linalg.inv(to_origin), {"extents": np.asarray(extents, dtype=float)}),
         PrimitiveFit("sphere", sphere_pose, {"radius": float(radius)}),

@@ -84,7 +84,11 @@ class PolicyNet(nn.Module):
         super().__init__()
         self.encoder = ConvEncoder(image_size)
         self.fc = nn.Sequential(
-            nn.Linear(N_FEATURES + state_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, action_dim)
+            nn.Linear(N_FEATURES + state_dim, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, action_dim),
         )
         self.register_buffer("obs_mean", torch.zeros(state_dim))
         self.register_buffer("obs_std", torch.ones(state_dim))

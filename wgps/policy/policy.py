@@ -1,15 +1,25 @@
-"""The Gaussian visuomotor policy pi(u | image, x) = N(net(image, x), diag(var)) and its S-step.
+"""The Gaussian visuomotor policy pi(u | image, x) = N(net(image, x), diag(var)), its S-step and its file.
 
 The network is :class:`~wgps.policy.networks.PolicyNet`; the diagonal variance is set from the
 controllers' precisions as GPS does (the inverse of their mean precision's diagonal).
+
+``policy.pt`` (:func:`save_policy`, :func:`load_policy`) holds the policy's state (weights,
+variance, observation normalisation), the config snapshot of the run that trained it and the
+code version(s) that did.
 """
 
 from __future__ import annotations
 
+import io
+from pathlib import Path
+
 import numpy as np
 import torch
 
-from wgps.config import PolicyConfig
+from wgps.config import PolicyConfig, WorldConfig
+from wgps.controller import Controller
+from wgps.errors import WgpsError
+from wgps.files import atomic_write
 from wgps.policy.networks import PolicyNet, images_to_tensor
 from wgps.policy.sstep import precision_weighted_loss
 
@@ -17,7 +27,7 @@ from wgps.policy.sstep import precision_weighted_loss
 CHUNK = 128
 
 
-class GaussianPolicy:
+class GaussianPolicy(Controller):
     """A :class:`PolicyNet` with a diagonal action covariance; acts on batched worlds."""
 
     needs_image = True
@@ -25,7 +35,6 @@ class GaussianPolicy:
     def __init__(self, net: PolicyNet, var: np.ndarray | None = None):
         self.net = net
         self.var = np.ones(7) if var is None else np.asarray(var, dtype=np.float64)
-        self.noise_scale = 1.0
         self.normalised = False
         """Whether the observation normalisation is fixed (by the first S-step)."""
 
@@ -34,7 +43,9 @@ class GaussianPolicy:
     def features(self, images: np.ndarray) -> torch.Tensor:
         """Feature points [B, 64] of uint8 images [B, H, W, 3] (no gradient)."""
         with torch.no_grad():
-            return torch.cat([self.net.encoder(images_to_tensor(images[i : i + CHUNK])) for i in range(0, len(images), CHUNK)])
+            return torch.cat(
+                [self.net.encoder(images_to_tensor(images[i : i + CHUNK])) for i in range(0, len(images), CHUNK)]
+            )
 
     def mean_actions(self, images: np.ndarray, x: np.ndarray) -> np.ndarray:
         """Mean torques [B, 7] for images [B, H, W, 3] and states x [B, 32]."""
@@ -43,15 +54,26 @@ class GaussianPolicy:
             u = self.net.forward_features(self.features(images), state)
         return u.double().numpy()
 
-    def act(self, x: np.ndarray, t: int, noise: np.ndarray | None = None, image: np.ndarray | None = None) -> np.ndarray:
+    def act(
+        self, x: np.ndarray, t: int, noise: np.ndarray | None = None, image: np.ndarray | None = None
+    ) -> np.ndarray:
         u = self.mean_actions(image, x)
-        if noise is not None and self.noise_scale:
-            u = u + self.noise_scale * noise * np.sqrt(self.var)
+        if noise is not None:
+            u = u + noise * np.sqrt(self.var)
         return u
 
     # -- the S-step -----------------------------------------------------------------------
 
-    def fit(self, images: np.ndarray, x: np.ndarray, u_target: np.ndarray, precision: np.ndarray, cfg: PolicyConfig, train_conv: bool, rng: np.random.Generator) -> list[float]:
+    def fit(
+        self,
+        images: np.ndarray,
+        x: np.ndarray,
+        u_target: np.ndarray,
+        precision: np.ndarray,
+        cfg: PolicyConfig,
+        train_conv: bool,
+        rng: np.random.Generator,
+    ) -> list[float]:
         """Precision-weighted regression of the mean action onto the controllers' mean actions.
 
         Args:
@@ -92,9 +114,48 @@ class GaussianPolicy:
         return losses
 
     def state_dict(self) -> dict:
-        return {"net": {k: v.clone() for k, v in self.net.state_dict().items()}, "var": self.var.copy(), "normalised": self.normalised}
+        return {
+            "net": {k: v.clone() for k, v in self.net.state_dict().items()},
+            "var": self.var.copy(),
+            "normalised": self.normalised,
+        }
 
     def load_state_dict(self, s: dict) -> None:
         self.net.load_state_dict(s["net"])
         self.var = s["var"].copy()
         self.normalised = s["normalised"]
+
+
+# -- policy.pt ---------------------------------------------------------------------------------
+
+
+def policy_file(path: Path) -> Path:
+    """A training run folder's ``policy.pt``, or ``path`` itself if it is the file."""
+    path = Path(path)
+    return path / "policy.pt" if path.is_dir() else path
+
+
+def save_policy(path: Path, policy: GaussianPolicy, config: dict, code: str) -> None:
+    """Write ``policy.pt`` atomically: the policy's state, the run's config snapshot (``to_dict``) and code version."""
+    buf = io.BytesIO()
+    torch.save({"policy": policy.state_dict(), "config": config, "code": code}, buf)
+    atomic_write(Path(path), buf.getvalue())
+
+
+def load_policy(path: Path) -> tuple[GaussianPolicy, WorldConfig]:
+    """(policy, the config it was trained with) from a ``policy.pt`` or the run folder holding one."""
+    from wgps.config import ConfigError, from_snapshot
+
+    path = policy_file(path)
+    if not path.is_file():
+        raise WgpsError(f"no trained policy at {path} (train one with python -m wgps.train)")
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=False)
+        cfg = from_snapshot(WorldConfig, saved["config"])
+        policy = GaussianPolicy(PolicyNet(cfg.camera.height))
+        policy.load_state_dict(saved["policy"])
+    except ConfigError:
+        raise
+    except Exception as exc:  # noqa: BLE001 -- whatever makes the file unreadable is the user's to see
+        raise WgpsError(f"cannot read policy {path}: {type(exc).__name__}: {exc}") from None
+    return policy, cfg

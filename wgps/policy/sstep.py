@@ -16,14 +16,18 @@ from wgps.controller import LinearGaussianController
 
 
 def precision_weighted_loss(pred, target, precision):
-    """mean over [N] of (pred - target)^T precision (pred - target); pred, target [N, dU], precision [N, dU, dU] (torch)."""
+    """mean over [N] of (pred - target)^T precision (pred - target).
+
+    pred, target: [N, dU]; precision: [N, dU, dU] (torch tensors)."""
     import torch
 
     diff = pred - target
     return torch.einsum("ni,nij,nj->n", diff, precision, diff).mean()
 
 
-def fit_policy_linearization(x: np.ndarray, u_policy: np.ndarray, policy_var: np.ndarray, prior_strength: float = 1.0, reg: float = 1e-6) -> LinearGaussianController:
+def fit_policy_linearization(
+    x: np.ndarray, u_policy: np.ndarray, policy_var: np.ndarray, prior_strength: float = 1.0, reg: float = 1e-6
+) -> LinearGaussianController:
     """Linear-Gaussian fit of a policy from its mean actions on sampled states.
 
     Args:

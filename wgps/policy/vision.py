@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import hashlib
+import io
 import json
 import sys
 import time
@@ -28,6 +29,7 @@ import numpy as np
 
 from wgps.config import WorldConfig, load_config, split_cli_overrides
 from wgps.errors import WgpsError, cli_main
+from wgps.files import atomic_write
 from wgps.scene.objects import PRIMITIVES
 
 #: Half-ranges [rad] of the random arm configurations around the initial pose.
@@ -36,7 +38,9 @@ ARM_SPREAD = np.array([0.25, 0.2, 0.25, 0.3, 0.3, 0.3, 1.0])
 PLACE_SPREAD = 0.12
 
 
-def generate_dataset(cfg: WorldConfig, n_images: int, out: Path, batch: int = 50, seed: int = 0, progress: bool = True) -> list[Path]:
+def generate_dataset(
+    cfg: WorldConfig, n_images: int, out: Path, batch: int = 50, seed: int = 0, progress: bool = True
+) -> list[Path]:
     """Render ``n_images`` labelled images into .npz shards (one per object and batch); returns the shards."""
     from wgps.world import World, random_conditions
 
@@ -63,7 +67,9 @@ def generate_dataset(cfg: WorldConfig, n_images: int, out: Path, batch: int = 50
             q = np.clip(world.initial_q + rng.uniform(-1.0, 1.0, (W, 7)) * ARM_SPREAD, lo, hi)
             world.set_arm(q)
             images = world.render()[:n]
-            labels = np.concatenate([world.points_at(world.hand_poses()).reshape(W, 9), world.target_points.reshape(W, 9)], axis=1)[:n]
+            labels = np.concatenate(
+                [world.points_at(world.hand_poses()).reshape(W, 9), world.target_points.reshape(W, 9)], axis=1
+            )[:n]
             path = out / f"{name}_{done:05d}.npz"
             np.savez_compressed(path, images=images, labels=labels.astype(np.float32))
             shards.append(path)
@@ -96,17 +102,28 @@ def load_conv1(net, path: Path) -> None:
         raise WgpsError(f"--conv1-init file not found: {path}")
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 -- any unreadable file is the user's to see
         raise WgpsError(f"cannot read first-layer weights {path}: {exc}") from None
     weight = obj["weight"] if isinstance(obj, dict) else obj
     conv1 = net.encoder.conv[0]
     if tuple(weight.shape) != tuple(conv1.weight.shape):
-        raise WgpsError(f"first-layer weights {path} have shape {tuple(weight.shape)}, expected {tuple(conv1.weight.shape)}")
+        raise WgpsError(
+            f"first-layer weights {path} have shape {tuple(weight.shape)}, expected {tuple(conv1.weight.shape)}"
+        )
     with torch.no_grad():
         conv1.weight.copy_(weight)
 
 
-def train_vision(images: np.ndarray, labels: np.ndarray, epochs: int, batch_size: int = 64, lr: float = 1e-3, seed: int = 0, conv1_init: Path | None = None, progress: bool = True):
+def train_vision(
+    images: np.ndarray,
+    labels: np.ndarray,
+    epochs: int,
+    batch_size: int = 64,
+    lr: float = 1e-3,
+    seed: int = 0,
+    conv1_init: Path | None = None,
+    progress: bool = True,
+):
     """Train :class:`VisionNet` (Adam, MSE on normalised labels); returns (net, metrics with held-out error [cm])."""
     import torch
 
@@ -174,7 +191,10 @@ def pretrained_vision(cfg: WorldConfig, progress: bool = True):
 
     v = cfg.vision
     root = resolve_path(v.dir) if not Path(v.dir).is_absolute() else Path(v.dir)
-    scene = {k: to_dict(getattr(cfg, k)) for k in ("sim", "gripper", "camera")} | {"stage": cfg.scene.stage, "seed": cfg.seed}
+    scene = {k: to_dict(getattr(cfg, k)) for k in ("sim", "gripper", "camera")} | {
+        "stage": cfg.scene.stage,
+        "seed": cfg.seed,
+    }
     data_dir = root / f"dataset_{_key(v.images, scene, ARM_SPREAD.tolist(), PLACE_SPREAD)}"
     conv1 = Path(v.conv1_init) if v.conv1_init else None
     net_path = data_dir / f"vision_{_key(v.epochs, v.batch_size, v.lr, str(conv1))}.pt"
@@ -190,12 +210,14 @@ def pretrained_vision(cfg: WorldConfig, progress: bool = True):
         return net, saved["metrics"], seconds
     images, labels = load_dataset(data_dir)
     t1 = time.perf_counter()
-    net, metrics = train_vision(images, labels, v.epochs, v.batch_size, v.lr, seed=cfg.seed, conv1_init=conv1, progress=progress)
+    net, metrics = train_vision(
+        images, labels, v.epochs, v.batch_size, v.lr, seed=cfg.seed, conv1_init=conv1, progress=progress
+    )
     seconds["vision"] = time.perf_counter() - t1
     metrics.update(images=int(len(images)), train_seconds=seconds["vision"])
-    tmp = net_path.with_suffix(".tmp")
-    torch.save({"net": net.state_dict(), "metrics": metrics}, tmp)
-    tmp.replace(net_path)
+    buf = io.BytesIO()
+    torch.save({"net": net.state_dict(), "metrics": metrics}, buf)
+    atomic_write(net_path, buf.getvalue())
     (net_path.with_suffix(".json")).write_text(json.dumps(metrics, indent=1))
     return net, metrics, seconds
 
@@ -210,7 +232,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=None, help="dataset and net folder (vision.dir)")
     p.add_argument("--conv1-init", type=Path, default=None, help="first-layer weights file (vision.conv1_init)")
     args = p.parse_args(argv)
-    for flag, key in ((args.images, "images"), (args.epochs, "epochs"), (args.out, "dir"), (args.conv1_init, "conv1_init")):
+    for flag, key in (
+        (args.images, "images"),
+        (args.epochs, "epochs"),
+        (args.out, "dir"),
+        (args.conv1_init, "conv1_init"),
+    ):
         if flag is not None:
             overrides.append(f"vision.{key}={flag}")
     import torch
@@ -219,8 +246,10 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_config(WorldConfig, args.config, overrides)
     net, metrics, seconds = pretrained_vision(cfg)
     print(
-        f"vision net: held-out error gripper {metrics['test_gripper_error_cm']:.2f} cm, object {metrics['test_object_error_cm']:.2f} cm "
-        f"({metrics['images']} images; dataset {seconds['dataset']:.0f} s, training {metrics['train_seconds']:.0f} s); kept in {cfg.vision.dir}"
+        f"vision net: held-out error gripper {metrics['test_gripper_error_cm']:.2f} cm, object "
+        f"{metrics['test_object_error_cm']:.2f} cm "
+        f"({metrics['images']} images; dataset {seconds['dataset']:.0f} s, training "
+        f"{metrics['train_seconds']:.0f} s); kept in {cfg.vision.dir}"
     )
     return 0
 

@@ -68,7 +68,7 @@ def mesh_layer(path: Path, scale: float, mass: float):
         return _LAYERS[key]
     try:
         mesh = trimesh.load(str(path), force="mesh")
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 -- trimesh raises many kinds; the user sees which
         raise ObjectError(f"cannot read mesh {path}: {exc}") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise ObjectError(f"mesh {path} has no triangles")

@@ -74,7 +74,7 @@ def _open_stage(path: Path):
         raise SceneError(f"USD stage not found: {path}")
     try:
         layer = Sdf.Layer.FindOrOpen(str(path))
-    except Exception as exc:  # pxr raises Tf.ErrorException with multi-line text
+    except Exception as exc:  # noqa: BLE001 -- pxr raises Tf.ErrorException with multi-line text
         raise SceneError(f"cannot parse USD file {path}: {str(exc).strip().splitlines()[-1]}") from None
     if layer is None:
         raise SceneError(f"cannot parse USD file {path}")
@@ -110,7 +110,7 @@ def _camera(stage) -> CameraSpec | None:
             focal = cam.GetFocalLengthAttr().Get()
             vap = cam.GetVerticalApertureAttr().Get()
             res = prim.GetAttribute("wgps:resolution")
-            w, h = (tuple(res.Get()) if res and res.Get() is not None else (150, 150))
+            w, h = tuple(res.Get()) if res and res.Get() is not None else (150, 150)
             return CameraSpec(_matrix(prim), 2.0 * math.atan(0.5 * vap / focal), int(w), int(h), str(prim.GetPath()))
     return None
 
@@ -268,7 +268,9 @@ def validate_stage(stage, path: Path | str = "") -> list[str]:
         problems.append(f"no object prim at {OBJECT_PRIM}")
     else:
         if not obj.HasAPI(UsdPhysics.RigidBodyAPI):
-            problems.append(f"object {OBJECT_PRIM} is not a rigid body (UsdPhysics.RigidBodyAPI); does its reference resolve?")
+            problems.append(
+                f"object {OBJECT_PRIM} is not a rigid body (UsdPhysics.RigidBodyAPI); does its reference resolve?"
+            )
         try:
             mesh, mass = object_geometry(stage)
             if not 0.005 <= mass <= 2.0:

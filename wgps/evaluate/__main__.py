@@ -1,0 +1,5 @@
+import sys
+
+from wgps.evaluate.cli import main
+
+sys.exit(main())

@@ -1,0 +1,180 @@
+"""Evaluate trained policies on objects: ``python -m wgps.evaluate --policy RUN_DIR [--policy RUN_DIR ...]``.
+
+    python -m wgps.evaluate --policy runs/mdgps_cylinder --objects cylinder,cube,sphere,duck,nut,mechanical_part \\
+        --trials 10 [--seed 0] [--out runs/evaluate] [--record DIR] [--pose-error 0,0.01,0.02,0.03,0.05]
+
+Each policy runs (its mean action, no noise) on each object over the same N random placements
+(offsets up to ``--spread`` m, any yaw), then the grasp routine and its success check. A baseline
+row, the open-loop planner, drives the arm by joint PD along a smooth path to the IK solution of
+the planned grasping posture: no learned policy, no vision. Writes ``success.md``/``.csv`` (95%
+Wilson intervals) and ``success.png`` (heat map). An object the gripper cannot hold (too large,
+too flat, out of reach) is reported in its cells, not skipped.
+
+``--pose-error`` gives the planner (and so the policy's target points) an object position wrong
+by each offset [m] in a random direction on the table; success against offset for each policy,
+for the same policy with its image blanked, and for the open-loop baseline, in
+``robustness.md``/``.csv``/``.png``.
+
+Every result (one policy variant on one object at one pose error) is kept in ``<out>/cells.json``
+as soon as it is measured, keyed by the policy file's content, the world configuration, the
+object and the trial settings: a killed evaluation resumes where it stopped, and adding a policy
+to an evaluation runs only the new policy (``--fresh`` measures everything again).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from wgps.config import WorldConfig, apply_overrides, from_dict, split_cli_overrides, to_dict
+from wgps.errors import WgpsError, cli_main
+from wgps.evaluate.baselines import PLANNER, BlankedImage, OpenLoopPlanner
+from wgps.evaluate.cache import BLANKED, CellCache, ObjectTrials, file_digest
+from wgps.evaluate.reports import write_robustness, write_success_table
+from wgps.policy.policy import load_policy, policy_file
+
+
+def _label(run: Path) -> str:
+    return run.name if run.is_dir() else run.stem
+
+
+def _pose_errors(trials: int, offset: float, rng: np.random.Generator) -> np.ndarray:
+    """[trials, 3] position errors of length ``offset`` [m] in random directions on the table."""
+    angle = rng.uniform(0.0, 2 * np.pi, trials)
+    return offset * np.stack([np.cos(angle), np.sin(angle), np.zeros(trials)], axis=1)
+
+
+@cli_main
+def main(argv: list[str] | None = None) -> int:
+    argv, overrides = split_cli_overrides(sys.argv[1:] if argv is None else argv)
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument(
+        "--policy", type=Path, action="append", required=True, help="training run folder (or its policy.pt); repeatable"
+    )
+    p.add_argument(
+        "--objects",
+        default="cylinder,cube,sphere,duck,nut,mechanical_part",
+        help="comma-separated catalogue names or mesh paths",
+    )
+    p.add_argument("--trials", type=int, default=10, help="random placements per object")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--spread", type=float, default=0.05, help="placement offsets up to this many metres in x and y")
+    p.add_argument("--pose-error", default=None, help="comma-separated offsets [m] of the given object position")
+    p.add_argument("--no-baseline", action="store_true", help="leave out the open-loop planner")
+    p.add_argument("--out", type=Path, default=Path("runs/evaluate"))
+    p.add_argument(
+        "--record", type=Path, default=None, help="USD recordings of the first trial of each policy on each object"
+    )
+    p.add_argument("--fresh", action="store_true", help="measure every cell again instead of reusing <out>/cells.json")
+    args = p.parse_args(argv)
+    if args.trials < 1:
+        raise WgpsError("--trials must be >= 1")
+    objects = [o.strip() for o in args.objects.split(",") if o.strip()]
+    offsets = [float(v) for v in args.pose_error.split(",")] if args.pose_error else []
+    policies = [(_label(r), *load_policy(r)) for r in args.policy]
+    base_cfg = policies[0][2]
+    if overrides:
+        base_cfg = from_dict(WorldConfig, apply_overrides(to_dict(base_cfg), overrides)).validate()
+    import torch
+    from tqdm import tqdm
+
+    from wgps.grasp.planner import GraspError
+    from wgps.recording import recording_path
+    from wgps.scene.objects import resolve_object
+    from wgps.world import random_conditions
+
+    for obj in objects:  # a wrong name or a missing mesh fails before any work
+        resolve_object(obj, base_cfg.scene.object_scale, base_cfg.scene.object_mass)
+
+    torch.set_num_threads(2)
+    args.out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(args.seed)
+    conditions = random_conditions(args.trials, args.spread, rng)
+    # (name, controller, digest of what it is): the digest keys the cache
+    variants = [(name, pol, file_digest(policy_file(run))) for (name, pol, _), run in zip(policies, args.policy)]
+    if not args.no_baseline:
+        variants.append((PLANNER, OpenLoopPlanner(), PLANNER))
+    cache = CellCache(args.out / "cells.json", fresh=args.fresh)
+    trial_settings = {"trials": args.trials, "seed": args.seed, "spread_m": args.spread}
+    rows, robust = [], []
+    t0 = time.perf_counter()
+    jobs = len(objects) * len(variants) + len(offsets) * (2 * len(policies) + (0 if args.no_baseline else 1))
+    bar = tqdm(total=jobs, desc="evaluating", unit="run")
+    for obj in objects:
+        ocfg = dataclasses.replace(base_cfg, scene=dataclasses.replace(base_cfg.scene, object=obj))
+        trials = ObjectTrials(ocfg, conditions, cache, trial_settings, rng)
+        try:
+            for name, pol, digest in variants:
+                rec = recording_path(args.record, name, obj) if args.record else None
+                try:
+                    success = trials.measure(name, digest, pol, None, recorder_path=rec)
+                    rows.append(
+                        {
+                            "policy": name,
+                            "object": obj,
+                            "successes": int(success.sum()),
+                            "trials": args.trials,
+                            "note": "",
+                        }
+                    )
+                except GraspError:
+                    raise
+                except WgpsError as exc:
+                    rows.append(
+                        {"policy": name, "object": obj, "successes": 0, "trials": 0, "note": f"cannot run: {exc}"}
+                    )
+                bar.update(1)
+        except GraspError as exc:
+            done = sum(r["object"] == obj for r in rows)
+            rows = [r for r in rows if r["object"] != obj]
+            rows += [
+                {"policy": v, "object": obj, "successes": 0, "trials": 0, "note": f"cannot grasp: {exc}"}
+                for v, _, _ in variants
+            ]
+            bar.update(len(variants) - done)
+            continue
+        if obj == objects[0] and offsets:  # robustness on the first object
+            for offset in offsets:
+                err = _pose_errors(args.trials, offset, np.random.default_rng(args.seed + 1000 + int(1e4 * offset)))
+                for name, pol, digest in variants:
+                    pairs = (
+                        [(name, pol)] if name == PLANNER else [(name, pol), (f"{name} {BLANKED}", BlankedImage(pol))]
+                    )
+                    for label, ctrl in pairs:
+                        s = trials.measure(label, digest, ctrl, offset, err)
+                        robust.append(
+                            {"variant": label, "offset_m": offset, "successes": int(s.sum()), "trials": args.trials}
+                        )
+                        bar.update(1)
+    bar.close()
+    table = write_success_table(rows, args.out)
+    print(table)
+    if robust:
+        print(f"\nrobustness on {objects[0]}:\n" + write_robustness(robust, args.out))
+    meta = {
+        "policies": [str(r) for r in args.policy],
+        "objects": objects,
+        "trials": args.trials,
+        "seed": args.seed,
+        "spread_m": args.spread,
+        "pose_errors_m": offsets,
+        "seconds": time.perf_counter() - t0,
+    }
+    (args.out / "evaluation.json").write_text(json.dumps(meta, indent=1))
+    print(
+        f"wrote {args.out}/success.md, .csv, .png"
+        + (", robustness.*" if robust else "")
+        + f" in {meta['seconds']:.0f} s"
+        f" ({cache.measured} results measured, {cache.reused} reused from {cache.path})"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,136 @@
+"""Reports of an evaluation: 95% Wilson intervals, the success table and heat map, robustness against pose error."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+
+def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a success rate."""
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def write_success_table(rows: list[dict], out: Path) -> str:
+    """success.csv, success.md and success.png from rows {policy, object, successes, trials, note}."""
+    with open(out / "success.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["policy", "object", "successes", "trials", "success_rate", "ci95_low", "ci95_high", "note"])
+        for r in rows:
+            lo, hi = wilson(r["successes"], r["trials"])
+            rate = r["successes"] / r["trials"] if r["trials"] else float("nan")
+            w.writerow(
+                [
+                    r["policy"],
+                    r["object"],
+                    r["successes"],
+                    r["trials"],
+                    f"{rate:.3f}",
+                    f"{lo:.3f}",
+                    f"{hi:.3f}",
+                    r["note"],
+                ]
+            )
+    policies = list(dict.fromkeys(r["policy"] for r in rows))
+    objects = list(dict.fromkeys(r["object"] for r in rows))
+    cell = {(r["policy"], r["object"]): r for r in rows}
+    lines = ["| policy | " + " | ".join(objects) + " |", "|---" * (len(objects) + 1) + "|"]
+    grid = np.full((len(policies), len(objects)), np.nan)
+    for i, p in enumerate(policies):
+        parts = []
+        for j, o in enumerate(objects):
+            r = cell[(p, o)]
+            if r["trials"] == 0:
+                parts.append(r["note"])
+                continue
+            lo, hi = wilson(r["successes"], r["trials"])
+            grid[i, j] = r["successes"] / r["trials"]
+            parts.append(f"{grid[i, j]:.0%} [{lo:.0%}, {hi:.0%}] ({r['successes']}/{r['trials']})")
+        lines.append(f"| {p} | " + " | ".join(parts) + " |")
+    table = "\n".join(lines)
+    (out / "success.md").write_text("Grasp success (95% Wilson interval, successes/trials)\n\n" + table + "\n")
+    _heatmap(grid, policies, objects, out / "success.png")
+    return table
+
+
+def _heatmap(grid: np.ndarray, policies: list[str], objects: list[str], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(1.6 * len(objects) + 2.5, 0.6 * len(policies) + 1.5))
+    im = ax.imshow(np.nan_to_num(grid, nan=-0.1), vmin=0.0, vmax=1.0, cmap="viridis")
+    ax.set_xticks(range(len(objects)), objects, rotation=30, ha="right")
+    ax.set_yticks(range(len(policies)), policies)
+    for i in range(len(policies)):
+        for j in range(len(objects)):
+            ax.text(j, i, "n/a" if np.isnan(grid[i, j]) else f"{grid[i, j]:.0%}", ha="center", va="center", color="w")
+    fig.colorbar(im, ax=ax, label="grasp success")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_robustness(rows: list[dict], out: Path) -> str:
+    """robustness.csv/.md/.png from rows {variant, offset_m, successes, trials}."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with open(out / "robustness.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["variant", "offset_m", "successes", "trials", "success_rate", "ci95_low", "ci95_high"])
+        for r in rows:
+            lo, hi = wilson(r["successes"], r["trials"])
+            w.writerow(
+                [
+                    r["variant"],
+                    r["offset_m"],
+                    r["successes"],
+                    r["trials"],
+                    f"{r['successes'] / max(1, r['trials']):.3f}",
+                    f"{lo:.3f}",
+                    f"{hi:.3f}",
+                ]
+            )
+    variants = list(dict.fromkeys(r["variant"] for r in rows))
+    offsets = sorted({r["offset_m"] for r in rows})
+    lines = [
+        "| variant | " + " | ".join(f"{100 * o:.0f} cm" for o in offsets) + " |",
+        "|---" * (len(offsets) + 1) + "|",
+    ]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for v in variants:
+        vr = sorted((r for r in rows if r["variant"] == v), key=lambda r: r["offset_m"])
+        rate = [r["successes"] / max(1, r["trials"]) for r in vr]
+        ci = np.array([wilson(r["successes"], r["trials"]) for r in vr])
+        x = [100 * r["offset_m"] for r in vr]
+        ax.plot(x, rate, "o-", label=v)
+        ax.fill_between(x, ci[:, 0], ci[:, 1], alpha=0.15)
+        lines.append(
+            f"| {v} | " + " | ".join(f"{r['successes']}/{r['trials']} ({rt:.0%})" for r, rt in zip(vr, rate)) + " |"
+        )
+    ax.set_xlabel("error of the given object position [cm]")
+    ax.set_ylabel("grasp success")
+    ax.set_ylim(-0.05, 1.05)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "robustness.png", dpi=110)
+    plt.close(fig)
+    table = "\n".join(lines)
+    (out / "robustness.md").write_text(
+        "Grasp success against the error of the given object pose (successes/trials)\n\n" + table + "\n"
+    )
+    return table

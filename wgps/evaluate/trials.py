@@ -1,0 +1,98 @@
+"""Trials: rollouts of any controller from given placements, then the grasp routine and its judgement."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from wgps.controller import Controller
+from wgps.cost import EEF
+from wgps.samples import Samples
+from wgps.world import GraspOutcome, World
+
+
+def final_eef_distance(x: np.ndarray) -> np.ndarray:
+    """[N] mean distance of the 3 gripper points from their targets at the last step [m], for x: [N, T, dX]."""
+    e = x[:, -1, EEF].reshape(-1, 3, 3)
+    return np.linalg.norm(e, axis=-1).mean(axis=-1)
+
+
+@dataclass
+class TrialResult:
+    """W trials: their trajectories and the grasp routine's outcome."""
+
+    samples: Samples
+    outcome: GraspOutcome
+    t_rollout: float = 0.0
+    """Wall time of the rollouts [s]."""
+    t_grasp: float = 0.0
+    """Wall time of the grasp routine [s]."""
+
+    @property
+    def success(self) -> np.ndarray:
+        """[W] bool grasp success."""
+        return self.outcome.success
+
+    def summary(self) -> dict:
+        """Grasp success rate, mean final eef distance [m] and the number of rollouts."""
+        return {
+            "grasp_success": float(self.success.mean()),
+            "final_eef_distance_m": float(final_eef_distance(self.samples.x).mean()),
+            "rollouts": int(self.samples.N),
+        }
+
+
+def run_trials(
+    world: World,
+    controller: Controller,
+    conditions: np.ndarray,
+    rng: np.random.Generator,
+    noisy: bool = False,
+    pose_error: np.ndarray | None = None,
+    condition_index: np.ndarray | None = None,
+    recording: Path | None = None,
+    render: bool = False,
+    progress: bool = False,
+) -> TrialResult:
+    """One trial of ``controller`` per world of ``world`` from ``conditions [W, 3]``, then the grasp routine.
+
+    Args:
+        noisy: act with the controller's noise (else its mean action).
+        pose_error: [W, 3] error [m] of the object position given to the grasp planner.
+        condition_index: [W] condition label of each sample (default 0).
+        recording: a .usda path: the first world's rollout and grasp are recorded there.
+        render: render images even when the controller does not need them (the S-step does).
+    """
+    from wgps.recording import Recorder
+    from wgps.sampling import sample
+
+    W = world.num_worlds
+    index = np.zeros(W, dtype=int) if condition_index is None else condition_index
+    rec = None
+    if recording is not None:
+        rec = world.recorder = Recorder(world, recording, visible_worlds=1)
+    try:
+        t0 = time.perf_counter()
+        s = sample(
+            world,
+            controller,
+            conditions,
+            index,
+            rng,
+            noisy=noisy,
+            render=render,
+            progress=progress,
+            object_pose_error=pose_error,
+        )
+        t1 = time.perf_counter()
+        outcome = world.grasp()
+        t2 = time.perf_counter()
+    finally:
+        world.recorder = None
+        if rec is not None:
+            rec.close()
+    s.grasp_success = outcome.success
+    return TrialResult(s, outcome, t1 - t0, t2 - t1)
