@@ -1,16 +1,23 @@
-"""Shared fixtures. Worlds are built once per test module: building compiles Warp kernels (cached
-in ~/.cache/warp after the first run) and reads Baxter's meshes."""
+"""Shared fixtures and helpers. The cylinder world is built once per session: building compiles Warp
+kernels (cached in ~/.cache/warp after the first run) and reads Baxter's meshes.
+
+Tests marked ``slow`` build worlds and run grasps or training runs; ``python -m pytest -m "not slow"``
+is the quick loop.
+
+No environment variable is set here: the only ones the code reads are ``WGPS_VERBOSE`` (keep Warp's
+messages in the command-line tools; the tests want them off, which is the default) and
+``WGPS_KILL_AT`` (the fault-injection hook of :func:`wgps.files.fault_point`, which the tests that
+use it pass to their own subprocesses). In-process, Warp is silenced directly below.
+"""
 
 from __future__ import annotations
 
-import os
-
+import numpy as np
 import pytest
 import warp as wp
 
 wp.config.quiet = True
 wp.config.log_level = wp.LOG_WARNING
-os.environ.setdefault("WGPS_QUIET", "1")
 
 
 def make_world(num_worlds: int = 1, *overrides: str):
@@ -24,3 +31,32 @@ def make_world(num_worlds: int = 1, *overrides: str):
 def cylinder_world():
     """One world with the default scene (cylinder); tests reset it before use."""
     return make_world(1)
+
+
+@pytest.fixture
+def one_torch_thread():
+    """Torch on one thread for the test: its nets here are tiny, and on a few shared cores intra-op threads
+    contend (measured: 150 S-step iterations take 21 s on 2 busy cores against 1 s on one thread)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def linear_problem(T=8, dX=4, dU=2, seed=0):
+    """A time-invariant linear system with a quadratic cost: (A, B, Q, R, TrajInfo)."""
+    from wgps.dynamics.base import LinearDynamics
+    from wgps.trajopt import TrajInfo
+
+    rng = np.random.default_rng(seed)
+    A = np.eye(dX) + 0.1 * rng.normal(size=(dX, dX))
+    B = 0.3 * rng.normal(size=(dX, dU))
+    Q = np.diag(rng.uniform(0.5, 2.0, dX))
+    R = np.diag(rng.uniform(0.1, 1.0, dU))
+    Fm = np.tile(np.concatenate([A, B], axis=1), (T, 1, 1))
+    dyn = LinearDynamics(Fm, np.zeros((T, dX)), np.tile(1e-4 * np.eye(dX), (T, 1, 1)))
+    Cm = np.tile(np.block([[Q, np.zeros((dX, dU))], [np.zeros((dU, dX)), R]]), (T, 1, 1))
+    info = TrajInfo(dyn, Cm, np.zeros((T, dX + dU)), np.zeros(T), rng.normal(size=dX), 1e-3 * np.eye(dX))
+    return A, B, Q, R, info

@@ -11,7 +11,9 @@ import pytest
 from wgps.config import (
     RETIRED_KEYS,
     ConfigError,
+    Range,
     WorldConfig,
+    apply_overrides,
     config_help,
     from_dict,
     from_snapshot,
@@ -77,7 +79,7 @@ def test_cli_overrides():
     cfg = load_config(WorldConfig, None, ov + ["scene.conditions=[[0.01, 0.0, 0.5]]"])
     assert cfg.sim.substeps == 8 and cfg.scene.object == "duck"
     assert cfg.scene.conditions == [[0.01, 0.0, 0.5]]
-    with pytest.raises(ConfigError, match="must be >= 1"):
+    with pytest.raises(ConfigError, match=r"'sim\.substeps' = 0: must be an integer >= 1"):
         load_config(WorldConfig, None, ["sim.substeps=0"])
 
 
@@ -190,3 +192,242 @@ def test_config_imports_only_errors_from_wgps():
     imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     assert {m for m in imported if m.split(".")[0] == "wgps"} == {"wgps.errors"}
     assert wgps.cost.CostConfig is wgps.config.CostConfig and wgps.trajopt.TrajOptConfig is wgps.config.TrajOptConfig
+
+
+# -- ranges and finiteness -----------------------------------------------------------------------
+
+
+def _fix(key):
+    return f"(set it in the config file or with --{key} VALUE)"
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("sim.control_hz=nan", "config key 'sim.control_hz' = nan: must be a finite number > 0"),
+        ("sim.control_hz=-inf", "config key 'sim.control_hz' = -inf: must be a finite number > 0"),
+        ("trajopt.kl_step=-1", "config key 'trajopt.kl_step' = -1.0: must be a finite number > 0"),
+        ("trajopt.init_var=0", "config key 'trajopt.init_var' = 0.0: must be a finite number > 0"),
+        ("sim.horizon=1", "config key 'sim.horizon' = 1: must be an integer >= 2"),
+        ("gripper.pad_tilt_deg=45", "config key 'gripper.pad_tilt_deg' = 45.0: must be a finite number in [0, 40]"),
+        ("cost.grasp_failure=inf", "config key 'cost.grasp_failure' = inf: must be a finite number"),
+        ("sim.device=gpu", "config key 'sim.device' = 'gpu': must be 'cpu', 'cuda' or 'cuda:N'"),
+        (
+            "scene.conditions=[[0, 0, nan]]",
+            "config key 'scene.conditions' = [[0.0, 0.0, nan]]: entry 0 = [0.0, 0.0, nan] must be three finite "
+            "numbers [dx, dy, yaw]",
+        ),
+        (
+            "scene.conditions=[[0, 0, 0], [1, 2]]",
+            "config key 'scene.conditions' = [[0.0, 0.0, 0.0], [1.0, 2.0]]: entry 1 = [1.0, 2.0] must be three "
+            "finite numbers [dx, dy, yaw]",
+        ),
+        ("scene.conditions=[]", "config key 'scene.conditions' = []: must be a list of one or more [dx, dy, yaw]"),
+    ],
+)
+def test_bad_value_is_one_line_with_key_value_rule_and_fix(override, message):
+    key = override.split("=", 1)[0]
+    with pytest.raises(ConfigError) as exc:
+        load_config(WorldConfig, None, [override])
+    text = str(exc.value)
+    assert text.startswith(message) and text.endswith(_fix(key)) and "\n" not in text, text
+
+
+def test_top_level_key_fix_names_the_file_only():
+    with pytest.raises(ConfigError) as exc:
+        load_config(WorldConfig, None, ["seed=-1"])
+    assert (
+        str(exc.value)
+        == "config key 'seed' = -1: must be an integer in [0, 9223372036854775807] (set it in the config file)"
+    )
+
+
+def test_nan_in_a_toml_file_is_rejected_at_load(tmp_path):
+    p = tmp_path / "nan.toml"
+    p.write_text("[sim]\ncontrol_hz = nan\n[scene]\nconditions = [[0.0, 0.0, 0.0]]\n")
+    with pytest.raises(ConfigError, match=r"^config key 'sim\.control_hz' = nan: must be a finite number > 0"):
+        load_config(WorldConfig, p)
+    p.write_text("[scene]\nconditions = [[0.0, 0.0, inf]]\n")
+    with pytest.raises(ConfigError, match=r"'scene\.conditions' = \[\[0\.0, 0\.0, inf\]\]: entry 0"):
+        load_config(WorldConfig, p)
+
+
+def test_cross_field_rules():
+    with pytest.raises(ConfigError) as exc:
+        load_config(WorldConfig, None, ["trajopt.min_step_mult=20"])
+    assert str(exc.value) == (
+        "config keys 'trajopt.min_step_mult' = 20.0 and 'trajopt.max_step_mult' = 10.0: min_step_mult must be <= "
+        "max_step_mult (set them in the config file or with --trajopt.min_step_mult VALUE / "
+        "--trajopt.max_step_mult VALUE)"
+    )
+    load_config(WorldConfig, None, ["trajopt.min_step_mult=2", "trajopt.max_step_mult=2"])  # equal is fine
+    with pytest.raises(ConfigError, match=r"'trajopt\.min_eta' = 1e\+20 and 'trajopt\.max_eta' = 1e\+16"):
+        load_config(WorldConfig, None, ["trajopt.min_eta=1e20"])
+    with pytest.raises(
+        ConfigError, match=r"'camera\.width' = 120 and 'camera\.height' = 150: .*'mdgps' needs a square"
+    ):
+        load_config(WorldConfig, None, ["algorithm.mode=mdgps", "camera.width=120"])
+    load_config(WorldConfig, None, ["camera.width=120"])  # trajectory optimisation alone runs no network
+    with pytest.raises(ConfigError, match="at least 31 px"):
+        load_config(WorldConfig, None, ["algorithm.mode=mdgps", "camera.width=30", "camera.height=30"])
+    load_config(WorldConfig, None, ["algorithm.mode=mdgps", "camera.width=31", "camera.height=31"])
+
+
+def test_validate_checks_a_config_built_in_code():
+    cfg = WorldConfig()
+    cfg.trajopt.kl_step = float("nan")
+    with pytest.raises(ConfigError, match=r"'trajopt\.kl_step' = nan"):
+        cfg.validate()
+    cfg = WorldConfig()
+    cfg.sim.substeps = 2.5
+    with pytest.raises(ConfigError, match=r"'sim\.substeps' = 2\.5: must be an integer >= 1"):
+        cfg.validate()
+
+
+def _ranges(cls, prefix=""):
+    """{dotted key: Range} of every field of dataclass ``cls`` annotated with one (the annotation, read back)."""
+    hints = typing.get_type_hints(cls, include_extras=True)
+    out = {}
+    for f in dataclasses.fields(cls):
+        hint = hints[f.name]
+        if dataclasses.is_dataclass(hint):
+            out |= _ranges(hint, f"{prefix}{f.name}.")
+        elif typing.get_origin(hint) is typing.Annotated:
+            (out[prefix + f.name],) = [m for m in hint.__metadata__ if isinstance(m, Range)]
+    return out
+
+
+def test_every_number_declares_its_range_and_defaults_are_inside():
+    ranged = _ranges(WorldConfig)
+    numbers = {key for key, typ in _leaves(WorldConfig) if typ in (int, float)}
+    # The grasp term's two values may be any finite number (a reward is a negative cost).
+    assert numbers - set(ranged) == {"cost.grasp_success", "cost.grasp_failure"}
+    assert set(ranged) <= numbers
+    for key, rng in ranged.items():
+        assert _default(key) in rng, key
+
+
+def test_range_text_and_membership():
+    assert [str(Range(ge=1)), str(Range(gt=0)), str(Range(ge=0, le=40)), str(Range(gt=0, le=1)), str(Range(lt=1))] == [
+        ">= 1",
+        "> 0",
+        "in [0, 40]",
+        "in (0, 1]",
+        "< 1",
+    ]
+    assert 0 in Range(ge=0) and 0 not in Range(gt=0) and 1 in Range(gt=0, le=1) and 1.5 not in Range(gt=0, le=1)
+    with pytest.raises(TypeError):
+        Range(ge=0, gt=0)
+
+
+def test_config_help_shows_ranges():
+    lines = config_help().splitlines()
+    for line in (
+        "  --sim.substeps int >= 1 (default: 16)",
+        "  --sim.control_hz float > 0 (default: 40.0)",
+        "  --trajopt.kl_step float > 0 (default: 0.2)",
+        "  --grasp.hold_steps int >= 0 (default: 10)",
+        "  --gripper.pad_tilt_deg float in [0, 40] (default: 0.0)",
+        "  --cost.grasp_success float (default: -10.0)",
+    ):
+        assert line in lines, line
+    i = lines.index("  --sim.substeps int >= 1 (default: 16)")
+    assert lines[i + 1] == "      Physics substeps per control step during the episode."  # docstrings still read
+
+
+# -- base files ----------------------------------------------------------------------------------
+
+
+def test_base_cycle_through_parent_folder_is_reported(tmp_path):
+    cfg = tmp_path / "cfg"
+    cfg.mkdir()
+    (cfg / "a.toml").write_text('base = "../cfg/b.toml"\n')
+    (cfg / "b.toml").write_text('base = "../cfg/a.toml"\n')
+    with pytest.raises(ConfigError) as exc:
+        load_config(WorldConfig, cfg / "a.toml")
+    text = str(exc.value)
+    assert text.endswith("its base configs form a cycle (a.toml -> b.toml -> a.toml)") and "\n" not in text, text
+    (cfg / "c.toml").write_text('base = "./../cfg/c.toml"\n')  # a file that is its own base
+    with pytest.raises(ConfigError, match=r"cycle \(c\.toml -> c\.toml\)"):
+        load_config(WorldConfig, cfg / "c.toml")
+
+
+def test_bad_base_names_the_file_that_refers_to_it(tmp_path):
+    p = tmp_path / "top.toml"
+    p.write_text("base = 3\n")
+    with pytest.raises(ConfigError) as exc:
+        load_config(WorldConfig, p)
+    assert str(exc.value) == (
+        f"config file {p}: base = 3 must be the path of another TOML file (a string, relative to this file)"
+    )
+    p.write_text('base = "missing.toml"\n')
+    with pytest.raises(ConfigError) as exc:
+        load_config(WorldConfig, p)
+    assert str(exc.value) == (
+        f"config file {p}: its base = 'missing.toml' is not a file (looked for {(tmp_path / 'missing.toml').resolve()})"
+    )
+    (tmp_path / "mid.toml").write_text('base = "sub/missing.toml"\n')
+    p.write_text('base = "mid.toml"\n')
+    with pytest.raises(ConfigError, match=r"mid\.toml: its base = 'sub/missing\.toml' is not a file"):
+        load_config(WorldConfig, p)
+    (tmp_path / "latin1.toml").write_bytes(b"seed = 1 # caf\xe9\n")
+    with pytest.raises(ConfigError, match="not UTF-8"):
+        load_config(WorldConfig, tmp_path / "latin1.toml")
+
+
+# -- malformed overrides ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("argv", "match"),
+    [
+        (["--sim.substeps"], r"^override --sim\.substeps has no value"),
+        (["--sim.substeps", "--sim.horizon", "5"], r"^override --sim\.substeps has no value"),
+        (["--a..b", "1"], r"key 'a\.\.b' must look like section\.key"),
+        (["--.substeps", "1"], r"key '\.substeps' must look like section\.key"),
+        (["--sim.", "1"], r"key 'sim\.' must look like section\.key"),
+    ],
+)
+def test_malformed_cli_override(argv, match):
+    with pytest.raises(ConfigError, match=match):
+        split_cli_overrides(argv)
+
+
+def test_unprintable_text_stays_on_one_line(tmp_path):
+    # "\x1e" and "\u2028" end a line for str.splitlines (and for some terminals): messages escape them.
+    for argv in (["--0.\x1e0"], ["--sim.substeps\u2028"]):
+        with pytest.raises(ConfigError) as exc:
+            split_cli_overrides(argv)
+        assert len(str(exc.value).splitlines()) == 1, str(exc.value)
+    with pytest.raises(ConfigError) as exc:
+        load_config(WorldConfig, tmp_path / "a\nb.toml")
+    assert len(str(exc.value).splitlines()) == 1 and "a\\nb.toml" in str(exc.value)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "match"),
+    [
+        (["sim.substeps"], r"^override 'sim\.substeps' must look like section\.key=value$"),
+        (["=3"], r"^override '=3': key '' must look like section\.key"),
+        (["sim..substeps=3"], r"key 'sim\.\.substeps' must look like section\.key"),
+        (["sim.substeps.x=1"], r"^config key 'sim\.substeps' is a value \(int\), not a section"),
+        (["sim.substeps=8", "sim.substeps.x=1"], r"'sim\.substeps' is not a section, so it has no key 'x'"),
+        (["sim=3"], r"^config key 'sim' is a section, got '3'"),
+        (["sim.substeps=8", "sim=3"], r"'sim' is a section; set its keys \(--sim\.KEY VALUE\)"),
+        (["scene.conditions=[[0, 0, 0]", "sim.substeps=8"], r"'scene\.conditions': cannot parse"),
+        (["nosuch.key=1"], r"unknown config key 'nosuch'"),
+    ],
+)
+def test_malformed_override(overrides, match):
+    with pytest.raises(ConfigError, match=match) as exc:
+        load_config(WorldConfig, None, overrides)
+    assert "\n" not in str(exc.value)
+
+
+def test_apply_overrides_on_a_full_snapshot():
+    data = apply_overrides(to_dict(WorldConfig()), ["sim.substeps=4"])
+    assert data["sim"]["substeps"] == "4"
+    with pytest.raises(ConfigError, match="is a section"):
+        apply_overrides(to_dict(WorldConfig()), ["camera=1"])
+    with pytest.raises(ConfigError, match="'seed' is not a section"):
+        apply_overrides(to_dict(WorldConfig()), ["seed.x=1"])

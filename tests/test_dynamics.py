@@ -1,4 +1,5 @@
-"""Dynamics: analytic Jacobians against finite differences, fitted recovery, interface, bad input."""
+"""Dynamics: analytic Jacobians against finite differences, fitted and analytic+fitted against known linear
+systems, every kind predicting sampled steps, bad input."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from conftest import make_world
 
 from wgps.config import DynamicsConfig
 from wgps.dynamics.base import DynamicsError, LinearDynamics
-from wgps.dynamics.fitted import FittedDynamics
+from wgps.dynamics.fitted import AnalyticFittedDynamics, FittedDynamics
 from wgps.samples import Samples
 
 T = 6
@@ -26,6 +27,7 @@ def short_samples():
     return sample(world, ctrl, np.zeros((3, 3)), np.zeros(3, dtype=int), np.random.default_rng(0))
 
 
+@pytest.mark.slow
 def test_tape_jacobian_matches_central_differences(short_samples):
     from wgps.dynamics.analytic import StepLinearizer
 
@@ -62,24 +64,147 @@ def test_fitted_recovers_linear_system():
     assert np.all((0.5e-3 < noise_std) & (noise_std < 2e-3))  # true 1e-3, inflated a little by the prior
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["analytic", "fitted", "analytic+fitted"])
-def test_interface_shapes(kind, short_samples):
+def test_every_kind_predicts_the_sampled_steps(kind, short_samples):
     from wgps.config import WorldConfig, load_config
     from wgps.dynamics import make_dynamics
 
     cfg = load_config(WorldConfig, None, [f"dynamics.kind={kind}", "dynamics.min_samples_per_cluster=5"])
     dyn = make_dynamics(cfg, make_world(1), T).fit(short_samples)
-    assert isinstance(dyn, LinearDynamics)
     assert dyn.Fm.shape == (T, 32, 39) and dyn.fv.shape == (T, 32) and dyn.dyn_covar.shape == (T, 32, 32)
     assert dyn.Fm.dtype == dyn.fv.dtype == dyn.dyn_covar.dtype == np.float64
+    x, u = short_samples.x, short_samples.u
+    pred = np.stack([dyn.predict(x[:, t], u[:, t], t) for t in range(T - 1)], axis=1)
+    residual = pred - x[:, 1:]
+    # One-step predictions within a few % of the state's change (measured: analytic 2.1 %, fitted ~0,
+    # analytic+fitted 1.6 %); a transposed or mis-indexed Jacobian is off by ~100 %.
+    assert np.linalg.norm(residual) < 0.05 * np.linalg.norm(x[:, 1:] - x[:, :-1])
+    # The noise model is not overconfident about these residuals, and it is a covariance.
+    msr = np.mean(np.sum(residual**2, axis=-1))
+    assert np.trace(dyn.dyn_covar[:-1], axis1=1, axis2=2).mean() > 0.5 * msr
     assert np.all(np.linalg.eigvalsh(dyn.dyn_covar) > -1e-9)
+    # The last step has no successor: it repeats the one before.
+    assert np.array_equal(dyn.Fm[-1], dyn.Fm[-2]) and np.array_equal(dyn.fv[-1], dyn.fv[-2])
 
 
-def test_too_few_samples(short_samples):
+def test_too_few_samples():
+    rng = np.random.default_rng(0)
+    samples = Samples(rng.normal(size=(3, T, 32)), rng.normal(size=(3, T, 7)))
     with pytest.raises(DynamicsError, match="at least 2 sample trajectories"):
-        FittedDynamics().fit(short_samples.take(slice(0, 1)))
+        FittedDynamics().fit(samples.take(slice(0, 1)))
     with pytest.raises(DynamicsError, match="the mixture prior needs at least 40"):
-        FittedDynamics().fit(short_samples)  # 3 x 5 transitions
+        FittedDynamics().fit(samples)  # 3 x 5 transitions
+    with pytest.raises(DynamicsError, match="at least 2 sample trajectories"):
+        AnalyticFittedDynamics(_FakeAnalytic(*_hybrid_system()[2:])).fit(samples.take(slice(0, 1)))
+
+
+def test_unknown_dynamics_kind_names_the_choices():
+    from wgps.dynamics import dynamics_class
+
+    assert dynamics_class("analytic+fitted") is AnalyticFittedDynamics
+    with pytest.raises(DynamicsError, match="unknown dynamics kind 'gmm'.*analytic, fitted, analytic\\+fitted"):
+        dynamics_class("gmm")
+
+
+# -- analytic+fitted around a known linear system ----------------------------------------------------
+
+HX, HU, HT = 4, 2, 6
+
+
+def _hybrid_system(seed=0):
+    """(true [A B], true c, a wrong "analytic" [A B], its wrong offset): a time-invariant linear system."""
+    rng = np.random.default_rng(seed)
+    F_true = np.concatenate([np.eye(HX) + 0.1 * rng.normal(size=(HX, HX)), 0.5 * rng.normal(size=(HX, HU))], axis=1)
+    c_true = 0.1 * rng.normal(size=HX)
+    return F_true, c_true, F_true + 0.3 * rng.normal(size=F_true.shape), c_true + 0.2
+
+
+class _FakeAnalytic:
+    """Stands in for AnalyticDynamics: its fit returns the same given LinearDynamics whatever the samples."""
+
+    def __init__(self, Fm, fv, var=1e-4):
+        self.prior = LinearDynamics(
+            np.tile(Fm, (HT, 1, 1)), np.tile(fv, (HT, 1)), np.tile(var * np.eye(HX), (HT, 1, 1))
+        )
+        self.seen = []
+
+    def fit(self, samples):
+        self.seen.append(samples)
+        return self.prior
+
+
+def _linear_samples(F, c, N, seed, noise=1e-3, u=None):
+    rng = np.random.default_rng(seed)
+    x = np.zeros((N, HT, HX))
+    x[:, 0] = rng.normal(size=(N, HX))
+    u = rng.normal(size=(N, HT, HU)) if u is None else np.broadcast_to(u, (N, HT, HU)).copy()
+    for t in range(HT - 1):
+        x[:, t + 1] = np.concatenate([x[:, t], u[:, t]], axis=1) @ F.T + c + noise * rng.normal(size=(N, HX))
+    return Samples(x, u)
+
+
+def _distance(Fm, F):
+    """Largest over the steps with a successor of the Frobenius distance of Fm[t] from F."""
+    return np.linalg.norm(Fm[:-1] - F, axis=(1, 2)).max()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_analytic_fitted_follows_many_samples_to_the_truth(seed):
+    F_true, c_true, F_prior, c_prior = _hybrid_system(seed)
+    analytic = _FakeAnalytic(F_prior, c_prior)
+    samples = _linear_samples(F_true, c_true, 2000, seed)
+    dyn = AnalyticFittedDynamics(analytic, prior_samples=20.0).fit(samples)
+    assert analytic.seen == [samples]
+    gap = np.linalg.norm(F_true - F_prior)
+    assert _distance(dyn.Fm, F_true) < 0.05 * gap  # measured: 0.017 gap
+    assert np.abs(dyn.fv[:-1] - c_true).max() < 0.01  # the prior's offset is 0.2 off
+    assert np.array_equal(dyn.Fm[-1], dyn.Fm[-2])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_analytic_fitted_stays_near_the_prior_with_few_samples(seed):
+    F_true, c_true, F_prior, c_prior = _hybrid_system(seed)
+    samples = _linear_samples(F_true, c_true, 3, seed)
+    dyn = AnalyticFittedDynamics(_FakeAnalytic(F_prior, c_prior), prior_samples=20.0).fit(samples)
+    gap = np.linalg.norm(F_true - F_prior)
+    # 3 samples against 20 pseudo-samples: the fit moves only a little towards the data (measured: 0.2-0.35 gap).
+    assert _distance(dyn.Fm, F_prior) < 0.5 * gap < _distance(dyn.Fm, F_true)
+    # ... and the noise estimate stays near the prior's (1e-4), not the 3 samples' near-zero residuals.
+    assert np.diagonal(dyn.dyn_covar, axis1=1, axis2=2).min() > 0.5 * 20 / 23 * 1e-4
+
+
+def test_analytic_fitted_keeps_a_correct_prior_and_takes_the_noise_from_the_residuals():
+    F_true, c_true, _, _ = _hybrid_system(0)
+    prior_var, noise = 1e-4, 1e-3
+    samples = _linear_samples(F_true, c_true, 400, 0, noise=noise)
+    dyn = AnalyticFittedDynamics(_FakeAnalytic(F_true, c_true, prior_var), prior_samples=20.0).fit(samples)
+    assert _distance(dyn.Fm, F_true) < 1e-3 and np.abs(dyn.fv[:-1] - c_true).max() < 1e-3
+    # The noise: the residuals' (noise^2), shrunk towards the prior's with weight 20 / (400 + 20).
+    expect = (400 * noise**2 + 20 * prior_var) / 420
+    assert np.allclose(np.diagonal(dyn.dyn_covar[:-1], axis1=1, axis2=2), expect, rtol=0.2)
+
+
+def test_analytic_fitted_keeps_the_prior_where_the_samples_do_not_explore():
+    F_true, c_true, F_prior, c_prior = _hybrid_system(0)
+    u = np.zeros((HT, HU))
+    u[:, 0] = np.random.default_rng(5).normal(size=HT)  # the same u_0 sequence in every sample...
+    u[:, 1] = 0.5  # ...and a constant u_1: no sample tells how u_1 acts
+    rng = np.random.default_rng(6)
+    u = u + np.concatenate([rng.normal(size=(2000, HT, 1)), np.zeros((2000, HT, 1))], axis=2)
+    samples = _linear_samples(F_true, c_true, 2000, 0, u=u)
+    dyn = AnalyticFittedDynamics(_FakeAnalytic(F_prior, c_prior), prior_samples=20.0).fit(samples)
+    col = HX + 1
+    assert np.allclose(dyn.Fm[:-1, :, col], F_prior[:, col])  # unexplored: analytic
+    others = [j for j in range(HX + HU) if j != col]
+    assert np.abs(dyn.Fm[:-1][:, :, others] - F_true[:, others]).max() < 0.05  # explored: the data's
+    # The mean response is the data's all the same: at the samples' mean state and action, the fit
+    # predicts their mean next state (up to the prior's 20 / 2020 pull), the analytic model does not.
+    x, uu = samples.x, samples.u
+    for t in range(HT - 1):
+        xm, um, target = x[:, t].mean(axis=0), uu[:, t].mean(axis=0), x[:, t + 1].mean(axis=0)
+        prior_err = np.abs(np.r_[xm, um] @ F_prior.T + c_prior - target).max()
+        assert np.abs(dyn.predict(xm, um, t) - target).max() < 0.05 * prior_err
 
 
 def test_diverged_tape_steps_take_their_neighbours_jacobian():

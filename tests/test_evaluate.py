@@ -1,14 +1,19 @@
-"""python -m wgps.evaluate on a tiny setup: the success table, robustness files, clear errors."""
+"""Evaluation: trials judge grasps, the cell cache and its keys, and python -m wgps.evaluate on a tiny setup
+(the success table, robustness files, clear errors)."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import make_world
 
-from wgps.config import PROJECT_ROOT
+from wgps.config import PROJECT_ROOT, WorldConfig, load_config
+from wgps.evaluate.cache import BLANKED, CellCache, ObjectTrials
 from wgps.evaluate.reports import wilson
 
 TINY = ["--sim.horizon", "8", "--grasp.close_steps", "2", "--grasp.return_steps", "2", "--grasp.hold_steps", "1"]
@@ -24,6 +29,149 @@ def test_wilson_interval():
     lo, hi = wilson(8, 10)
     assert lo == pytest.approx(0.490, abs=1e-3) and hi == pytest.approx(0.943, abs=1e-3)
     assert wilson(0, 5)[0] == 0.0 and wilson(5, 5)[1] == 1.0
+
+
+# -- the cell cache ----------------------------------------------------------------------------------
+
+
+def _trial(success: bool, reason: str = "held") -> dict:
+    return {"success": success, "reason": reason, "final_eef_cm": 0.5, "reach_xy_cm": 0.2, "reach_z_cm": 0.1}
+
+
+def test_cell_cache_round_trip(tmp_path):
+    path = tmp_path / "cells.json"
+    cache = CellCache(path)
+    assert cache.get("k1") is None and cache.reused == 0
+    trials = [_trial(True), _trial(False, "missed"), _trial(True)]
+    cache.put("k1", {"variant": "v", "offset_m": None}, trials)
+    assert cache.get("k1") == trials and cache.reused == 1 and cache.measured == 1
+    # Written at once: a new cache on the same file has the cell, with its description.
+    again = CellCache(path)
+    assert again.get("k1") == trials
+    assert json.loads(path.read_text())["k1"] == {"variant": "v", "offset_m": None, "trials": trials}
+    # a cell written by an older version (success only, no diagnostics) is measured again
+    again.cells["old"] = {"success": [True]}
+    assert again.get("old") is None
+    del again.cells["old"]
+    again.put("k2", {}, [_trial(False, "slipped")] * 2)
+    assert set(CellCache(path).cells) == {"k1", "k2"}
+    # fresh: the file's cells are ignored (and overwritten by the next put).
+    fresh = CellCache(path, fresh=True)
+    assert fresh.get("k1") is None
+    fresh.put("k3", {}, [_trial(True)])
+    assert set(CellCache(path).cells) == {"k3"}
+
+
+@pytest.mark.parametrize("damage", ['{"k1": {"success": [tr', "", "\x00\xff garbage"])
+def test_damaged_cell_cache_is_treated_as_empty(tmp_path, damage):
+    path = tmp_path / "cells.json"
+    path.write_bytes(damage.encode("latin-1"))
+    cache = CellCache(path)
+    assert cache.cells == {} and cache.get("k1") is None
+    cache.put("k1", {}, [_trial(True)])  # and the next measurement repairs the file
+    assert CellCache(path).get("k1") == [_trial(True)]
+
+
+class _SpyCache(CellCache):
+    """A cache that has every cell (so no World is built) and remembers the keys asked for."""
+
+    def __init__(self):
+        super().__init__(Path("/nonexistent/cells.json"))
+        self.keys = []
+
+    def get(self, key):
+        self.keys.append(key)
+        return [_trial(True), _trial(False, "missed")]
+
+    def put(self, key, description, trials):
+        raise AssertionError("measured although every cell is cached")
+
+
+def _key(cfg=None, name="policy", digest="abc", offset=None, settings=None, obj=None):
+    cfg = cfg or load_config(WorldConfig)
+    if obj is not None:
+        cfg = load_config(WorldConfig, None, [f"scene.object={obj}"])
+    cache = _SpyCache()
+    trials = ObjectTrials(cfg, np.zeros((2, 3)), cache, settings or {"trials": 2, "seed": 0}, None)
+    got = trials.measure(name, digest, controller=None, offset=offset)
+    assert [t["success"] for t in got] == [True, False] and trials.world is None  # from the cache, no simulation
+    return cache.keys[0]
+
+
+def test_cell_keys_follow_what_the_outcome_depends_on(tmp_path):
+    base = _key()
+    assert _key() == base  # deterministic
+    assert _key(name="renamed copy") == base  # the digest says what the variant is, not its name
+    different = {
+        "policy digest": _key(digest="abd"),
+        "offset": _key(offset=0.03),
+        "another offset": _key(offset=0.01),
+        "blanked image": _key(name=f"policy {BLANKED}"),
+        "trial settings": _key(settings={"trials": 2, "seed": 1}),
+        "world config": _key(load_config(WorldConfig, None, ["grasp.min_lift=0.04"])),
+        "object": _key(obj="cube"),
+    }
+    keys = [base, *different.values()]
+    assert len(set(keys)) == len(keys), different
+    # Settings that do not touch a trial's world leave the key alone.
+    assert _key(load_config(WorldConfig, None, ["trajopt.kl_step=0.5"])) == base
+
+
+def test_an_edited_mesh_file_is_measured_again(tmp_path):
+    import trimesh
+
+    mesh = tmp_path / "part.stl"
+    trimesh.creation.box(extents=(0.03, 0.04, 0.05)).export(mesh)
+    before = _key(obj=str(mesh))
+    assert _key(obj=str(mesh)) == before
+    trimesh.creation.box(extents=(0.03, 0.04, 0.06)).export(mesh)  # same path, another object
+    assert _key(obj=str(mesh)) != before
+
+
+# -- trials -------------------------------------------------------------------------------------------
+
+
+class _PerWorld:
+    """world 0: the open-loop planner to the grasping posture; world 1: a PD hold of the start pose."""
+
+    def __init__(self, planner, hold):
+        self.planner, self.hold = planner, hold
+        self.needs_image = False
+
+    @property
+    def horizon(self):
+        return self.hold.horizon
+
+    def begin(self, world):
+        self.planner.begin(world)
+
+    def act(self, x, t, noise=None, image=None):
+        return np.stack([self.planner.act(x, t)[0], self.hold.act(x, t)[1]])
+
+
+@pytest.mark.slow
+def test_trials_judge_a_reached_grasp_a_success_and_a_missed_one_a_failure():
+    from wgps.evaluate.baselines import OpenLoopPlanner
+    from wgps.evaluate.trials import run_trials
+    from wgps.trajopt import TrajOptConfig, init_controller
+
+    T = 40
+    world = make_world(2, f"sim.horizon={T}", "grasp.close_steps=8", "grasp.return_steps=16", "grasp.hold_steps=2")
+    hold = init_controller(T, 32, world.initial_q, np.diag(world.mass_matrix()[0]), TrajOptConfig())
+    conditions = np.array([[0.0, 0.0, 0.0], [0.03, -0.03, 0.7]])
+    result = run_trials(world, _PerWorld(OpenLoopPlanner(), hold), conditions, np.random.default_rng(0))
+    assert result.success.tolist() == [True, False], result.outcome
+    assert result.samples.grasp_success.tolist() == [True, False]
+    assert result.outcome.lift[0] > world.cfg.grasp.min_lift > abs(result.outcome.lift[1])
+    summary = result.summary()
+    assert summary["grasp_success"] == 0.5 and summary["rollouts"] == 2
+    # measured: 1.3 cm at the planned posture, 16 cm where the hold left the gripper
+    assert 0.05 < summary["final_eef_distance_m"] < 0.15
+    # the diagnostics say why: the held one reached its grasp, the other never came near the object
+    held, missed = result.per_trial()
+    assert (held["reason"], missed["reason"]) == ("held", "missed")
+    assert held["reach_xy_cm"] < 2.0 and abs(held["reach_z_cm"]) < 2.0 and held["final_eef_cm"] < 2.0  # measured 1.2
+    assert missed["reach_xy_cm"] + abs(missed["reach_z_cm"]) > 10.0 and missed["lift_cm"] < 0.5
 
 
 @pytest.fixture(scope="module")
@@ -46,6 +194,7 @@ def untrained_policy(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 def test_evaluate_writes_tables_and_reports_unholdable(untrained_policy):
     root = untrained_policy
     out = root / "out"
@@ -63,13 +212,21 @@ def test_evaluate_writes_tables_and_reports_unholdable(untrained_policy):
         *TINY,
     )
     assert r.returncode == 0, r.stderr[-3000:]
-    for name in ("success.md", "success.csv", "success.png", "robustness.md", "robustness.csv", "robustness.png"):
+    for name in (
+        *("success.md", "success.csv", "success.png", "robustness.md", "robustness.csv", "robustness.png"),
+        *("diagnostics.md", "trials.csv"),
+    ):
         assert (out / name).is_file(), name
     table = (out / "success.md").read_text()
     assert "open-loop planner" in table and "run" in table
     assert "cannot grasp" in table and "too large for the gripper" in table  # the crate is reported, not skipped
     rob = (out / "robustness.csv").read_text()
     assert "image blanked" in rob and rob.count("\n") == 1 + 2 * 3
+    # every trial of every measured cell, with its reason: 2 success cells + 6 robustness cells, 2 trials each
+    trials_csv = (out / "trials.csv").read_text().splitlines()
+    assert len(trials_csv) == 1 + 8 * 2 and trials_csv[0].startswith("variant,object,pose_error_m,trial,success,reason")
+    # an 8-step episode reaches nothing: the planner's and the untrained policy's trials are all misses
+    assert all(line.split(",")[5] in ("missed", "pushed away") for line in trials_csv[1:])
     # run again: every result comes from cells.json, the tables are the same
     r2 = evaluate(
         "--policy",
@@ -89,6 +246,7 @@ def test_evaluate_writes_tables_and_reports_unholdable(untrained_policy):
     assert (out / "success.md").read_text() == table and (out / "robustness.csv").read_text() == rob
 
 
+@pytest.mark.slow
 def test_evaluate_missing_inputs_are_one_line(untrained_policy, tmp_path):
     r = evaluate("--policy", str(tmp_path / "nothing"), "--trials", "1")
     assert r.returncode == 2 and "no trained policy" in r.stderr and "Traceback" not in r.stderr

@@ -13,12 +13,15 @@ from wgps.scene.robot import GripperGeometry
 OBJECTS = ["cylinder", "cube", "sphere", "duck", "nut", "mechanical_part"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", OBJECTS)
 def test_scripted_grasp_holds(name):
     world = make_world(2, f"scene.object={name}", "scene.conditions=[[0.0, 0.0, 0.0], [0.03, -0.03, 0.7]]")
     out = scripted_grasp(world)
     assert out.success.all(), f"{name}: lift {out.lift}, offset {out.offset}, slip {out.slip}"
     assert (out.slip < 0.04).all()
+    # ... and held where the routine brought it back to: the arm's initial configuration.
+    assert np.abs(world.joint_state()[0] - world.initial_q).max() < 0.05
 
 
 def test_box_grasp_closes_across_faces():

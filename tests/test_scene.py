@@ -89,6 +89,7 @@ def test_validate_lists_each_problem(tmp_path):
     assert "invalid: no camera" in r.stdout and "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 def test_inspect_missing_file_is_one_line():
     r = subprocess.run(
         [sys.executable, "tools/inspect_scene.py", "no_such_scene.usda"],
@@ -115,6 +116,7 @@ def test_right_arm_matches_urdf():
     assert desc.gripper.max_opening > 0.07  # wider than the largest object's narrowest width
 
 
+@pytest.mark.slow
 def test_inspect_json_render_record(tmp_path):
     import json
 
@@ -147,6 +149,7 @@ def test_inspect_json_render_record(tmp_path):
     assert stage.GetEndTimeCode() >= 3
 
 
+@pytest.mark.slow
 def test_object_too_large_is_one_line(tmp_path):
     import trimesh
 

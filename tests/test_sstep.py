@@ -1,3 +1,5 @@
+"""The policy side of MDGPS: the precision-weighted S-step loss and fit, and the policy's linear-Gaussian fit."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -22,6 +24,74 @@ def test_policy_linearization_recovers_a_linear_policy():
     k = rng.normal(size=(T, dU))
     x = rng.normal(size=(N, T, dX))
     u = np.einsum("tij,ntj->nti", K, x) + k
-    lin = fit_policy_linearization(x, u, policy_var=np.full(dU, 0.01), prior_strength=1e-3)
+    var = np.array([0.01, 0.04, 0.09])
+    lin = fit_policy_linearization(x, u, policy_var=var, prior_strength=1e-3)
     assert np.abs(lin.K - K).max() < 1e-2 and np.abs(lin.k - k).max() < 1e-2
-    assert np.allclose(np.diagonal(lin.pol_covar, axis1=1, axis2=2), 0.01, atol=1e-3)
+    # Noise-free samples of a linear policy: the covariance is the policy's own variance, nothing added.
+    assert np.allclose(lin.pol_covar, np.diag(var), atol=1e-4)
+
+
+def test_pooled_prior_gives_a_usable_fit_from_fewer_samples_than_dimensions():
+    rng = np.random.default_rng(1)
+    N, T, dX, dU = 3, 10, 5, 2  # 3 samples per step for 6 unknowns per action dimension
+    K = rng.normal(size=(dU, dX))
+    k = rng.normal(size=dU)
+    x = rng.normal(size=(N, T, dX))
+    u = x @ K.T + k
+    lin = fit_policy_linearization(x, u, policy_var=np.full(dU, 0.1))  # the default prior strength
+    # Time-invariant policy: the pool over all 30 states pins it, and each step keeps to the pool.
+    assert np.abs(lin.K - K).max() < 1e-3 and np.abs(lin.k - k).max() < 1e-3
+    assert np.allclose(lin.pol_covar, 0.1 * np.eye(dU), atol=1e-4)
+
+
+def test_policy_linearization_covariance_adds_what_the_linear_fit_misses():
+    rng = np.random.default_rng(2)
+    N, T, dX = 40, 4, 3
+    x = rng.normal(size=(N, T, dX))
+    u = np.stack([np.sin(2 * x[..., 0]), x[..., 1] ** 2], axis=-1)  # not linear in x
+    var = np.array([0.01, 0.02])
+    lin = fit_policy_linearization(x, u, policy_var=var)
+    extra = lin.pol_covar - np.diag(var)
+    for t in range(T):
+        assert np.linalg.eigvalsh(extra[t]).min() > -1e-9  # at least the policy's own variance
+        r = u[:, t] - (x[:, t] @ lin.K[t].T + lin.k[t])
+        assert np.allclose(extra[t], r.T @ r / N, atol=1e-5)  # plus the residuals of the linear fit
+        assert np.trace(extra[t]) > 0.1
+
+
+def test_sstep_trains_a_toy_policy_onto_the_targets(one_torch_thread):
+    """The S-step regression (fully connected part, conv frozen) fits torques that are a linear
+    function of the state far better than the untrained network or the best constant."""
+    from wgps.config import PolicyConfig
+    from wgps.policy.networks import PolicyNet
+    from wgps.policy.policy import GaussianPolicy
+
+    rng = np.random.default_rng(0)
+    B, size = 100, 40  # small images keep the conv layers cheap
+    images = rng.integers(0, 255, size=(B, size, size, 3), dtype=np.uint8)
+    x = rng.normal(size=(B, 32))
+    u = x @ (0.5 * rng.normal(size=(7, 32))).T + 1.0
+    A = 0.3 * rng.normal(size=(B, 7, 7))
+    prc = A @ A.transpose(0, 2, 1) + np.eye(7)
+
+    def loss(policy, actions=None):
+        pred = policy.mean_actions(images, x) if actions is None else actions
+        return float(precision_weighted_loss(torch.as_tensor(pred), torch.as_tensor(u), torch.as_tensor(prc)))
+
+    torch.manual_seed(0)
+    untrained = GaussianPolicy(PolicyNet(size))
+    torch.manual_seed(0)
+    policy = GaussianPolicy(PolicyNet(size))
+    cfg = PolicyConfig(sstep_iterations=100, batch_size=32, lr=1e-2)
+    losses = policy.fit(images, x, u, prc, cfg, train_conv=False, rng=np.random.default_rng(0))
+    assert len(losses) == 100 and np.mean(losses[-10:]) < 0.1 * np.mean(losses[:10])
+    untrained.net.load_state_dict(
+        {**untrained.net.state_dict(), "obs_mean": policy.net.obs_mean, "obs_std": policy.net.obs_std}
+    )
+    trained = loss(policy)
+    assert trained < 0.05 * loss(untrained)  # measured: 0.8 against ~100
+    assert trained < 0.05 * loss(policy, np.tile(u.mean(axis=0), (B, 1)))  # and against 106
+    # The conv layers were frozen; the policy's variance is the inverse of the mean precision's diagonal.
+    for name, p in policy.net.encoder.state_dict().items():
+        assert torch.equal(p, untrained.net.encoder.state_dict()[name]), name
+    assert np.allclose(policy.var, 1.0 / np.diag(prc.mean(axis=0)))

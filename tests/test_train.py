@@ -4,8 +4,11 @@ another config's folder, resume equality, the trained policy's checkpoint and re
 from __future__ import annotations
 
 import json
+import random
 import subprocess
 import sys
+
+import pytest
 
 from wgps.config import PROJECT_ROOT
 
@@ -33,6 +36,7 @@ def run(*args):
     return subprocess.run([sys.executable, "-m", "wgps.train", *args], cwd=PROJECT_ROOT, capture_output=True, text=True)
 
 
+@pytest.mark.slow
 def test_train_smoke_and_run_folder(tmp_path):
     out = tmp_path / "run"
     r = run("--out", str(out), *TINY)
@@ -40,7 +44,10 @@ def test_train_smoke_and_run_folder(tmp_path):
     for name in ("metrics.csv", "metrics.png", "checkpoint.pkl", "result.json", "config.toml"):
         assert (out / name).is_file(), name
     result = json.loads((out / "result.json").read_text())
-    assert 0.0 <= result["final_rollouts"]["grasp_success"] <= 1.0
+    # A 10-step episode (0.25 s) cannot bring the gripper from its start (~17 cm away) to the object:
+    # every final rollout is a missed grasp, judged a failure, and reported per rollout.
+    final = result["final_rollouts"]
+    assert final["rollouts"] == 2 and final["grasp_success"] == 0.0 and final["final_eef_distance_m"] > 0.1
     assert "final controllers" in r.stdout
     again = run("--out", str(out), *TINY)  # same config, no --resume
     assert again.returncode == 2 and "pass --resume" in again.stderr
@@ -109,12 +116,14 @@ def _resume_equals_uninterrupted(tmp_path, args, keys):
     return full, split
 
 
+@pytest.mark.slow
 def test_resume_continues_where_it_stopped(tmp_path):
     two = TINY[:]
     two[two.index("--algorithm.iterations") + 1] = "2"
     _resume_equals_uninterrupted(tmp_path, two, ("mean_cost", "final_eef_distance_m", "kl"))
 
 
+@pytest.mark.slow
 def test_mdgps_smoke_resume_and_policy(tmp_path):
     """MDGPS end to end on a tiny config, killed after one iteration and resumed: same metrics, same
     policy; the run folder has the policy, its config snapshot and a recording of its rollout."""
@@ -138,7 +147,8 @@ def test_mdgps_smoke_resume_and_policy(tmp_path):
         assert torch.equal(v, b["policy"]["net"][k]), k
     result = json.loads((full / "result.json").read_text())
     final = result["final_policy"]["per_object"]["cylinder"]
-    assert final["rollouts"] == 2 and 0.0 < final["final_eef_distance_m"] < 0.5  # the policy ran in the world
+    # the policy ran in the world for its 10 steps: too short to reach the cylinder, so a judged miss
+    assert final["rollouts"] == 2 and final["grasp_success"] == 0.0 and final["final_eef_distance_m"] > 0.1
     assert set(result["seconds"]) >= {"sample", "grasp", "dynamics", "sstep", "iterations"}
 
 
@@ -152,3 +162,100 @@ def test_code_segments_name_the_code_of_each_stretch_of_iterations():
         code_segments([{"iteration": 0}, {"iteration": 1, "code": "b2"}], "b2") == "unknown (iterations 0-0), b2 (1-1)"
     )
     assert code_segments([], "c3") == "c3"
+
+
+def _behaviour(out):
+    """metrics.csv and result.json without wall times and code versions, and the final controllers."""
+    import pickle
+
+    import numpy as np
+
+    rows = [{k: v for k, v in r.items() if not k.startswith("t_") and k != "code"} for r in _dict_rows(out)]
+    result = json.loads((out / "result.json").read_text())
+    result = {k: v for k, v in result.items() if k not in ("train_seconds", "eval_seconds", "code")}
+    with open(out / "checkpoint.pkl", "rb") as f:
+        state = pickle.load(f)["algorithm"]
+    return rows, result, np.concatenate([state["K"].ravel(), state["k"].ravel()]).tobytes(), state["rng"]
+
+
+def _dict_rows(out):
+    import csv
+
+    with open(out / "metrics.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def _train_until_done(out, args, env=None):
+    """Run, and after a kill resume (or restart if it died before its first checkpoint) until it finishes."""
+    import os
+
+    r = subprocess.run(
+        [sys.executable, "-m", "wgps.train", "--out", str(out), *args],
+        cwd=PROJECT_ROOT,
+        capture_output=True,
+        text=True,
+        env={**os.environ, **(env or {})},
+    )
+    killed = r.returncode == -9
+    while r.returncode != 0:
+        assert r.returncode == -9, r.stderr[-2000:]
+        again = ["--resume"] if (out / "checkpoint.pkl").exists() else []
+        r = run("--out", str(out), *args, *again)
+    return killed
+
+
+@pytest.mark.slow
+def test_killed_anywhere_resumes_bit_identical(tmp_path):
+    """kill -9 during sampling, mid-way through writing the checkpoint or metrics.csv, or while plotting,
+    then resume: the metrics, result, final controllers and RNG equal an uninterrupted run's."""
+    args = TINY[:]
+    args[args.index("--algorithm.iterations") + 1] = "3"
+    full = tmp_path / "full"
+    _train_until_done(full, args)
+    expected = _behaviour(full)
+    # Sampling steps 1-10 are iteration 0, 11-20 iteration 1, 21-30 iteration 2; writes and plots count
+    # once per iteration. One random step of sampling (fixed seed: the test is repeatable), a checkpoint
+    # write and a plot: each process start costs ~15 s, so three points keep the test near 2 minutes.
+    step = random.Random(0).randint(11, 30)
+    for point in (f"sample:{step}", "write:checkpoint.pkl:2", "plot:3"):
+        out = tmp_path / point.replace(":", "_")
+        assert _train_until_done(out, args, env={"WGPS_KILL_AT": point}), f"{point} never killed the run"
+        assert _behaviour(out) == expected, point
+
+
+@pytest.mark.slow
+def test_resume_needs_a_checkpoint_and_a_damaged_one_is_named(tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    r = run("--out", str(empty), *TINY, "--resume")
+    assert r.returncode == 2 and "nothing to resume" in r.stderr and "Traceback" not in r.stderr
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    r = run("--out", str(a_file), *TINY)
+    assert r.returncode == 2 and "is a file" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.slow
+def test_damaged_checkpoint_names_the_way_out(tmp_path):
+    two = TINY[:]
+    two[two.index("--algorithm.iterations") + 1] = "3"
+    out = tmp_path / "run"
+    r = run("--out", str(out), *two, "--stop-after", "2")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (out / "checkpoint.prev.pkl").is_file()  # the last two are kept
+    (out / "checkpoint.pkl").write_bytes((out / "checkpoint.pkl").read_bytes()[:100])  # truncated
+    r = run("--out", str(out), *two, "--resume")
+    assert r.returncode == 2 and "is damaged" in r.stderr and "checkpoint.prev.pkl" in r.stderr, r.stderr
+    assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
+    (out / "checkpoint.prev.pkl").replace(out / "checkpoint.pkl")  # the way out the message names
+    r = run("--out", str(out), *two, "--resume")
+    assert r.returncode == 0 and "resuming" in r.stdout and "after iteration 0" in r.stdout, r.stderr[-2000:]
+
+
+@pytest.mark.slow
+def test_a_failed_start_does_not_lock_the_folder(tmp_path):
+    out = tmp_path / "run"
+    r = run("--out", str(out), *TINY, "--scene.object", str(tmp_path / "missing.stl"))
+    assert r.returncode == 2 and "missing.stl" in r.stderr
+    r = run("--out", str(out), *TINY, "--stop-after", "1")  # the corrected config takes the folder
+    assert r.returncode == 0, r.stderr[-2000:]

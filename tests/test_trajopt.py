@@ -1,27 +1,22 @@
-"""Trajectory optimisation: LQR = Riccati, the KL bound, cost derivatives, a tiny run lowers the cost."""
+"""Trajectory optimisation: LQR = Riccati, the KL bound, the step-size rule, cost derivatives, a tiny run."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import linear_problem
 
 from wgps.controller import LinearGaussianController
 from wgps.cost import CostConfig, GraspCost
-from wgps.dynamics.base import LinearDynamics
-from wgps.trajopt import TrajInfo, TrajOptConfig, backward, forward, kl_divergence, update
-
-
-def linear_problem(T=8, dX=4, dU=2, seed=0):
-    rng = np.random.default_rng(seed)
-    A = np.eye(dX) + 0.1 * rng.normal(size=(dX, dX))
-    B = 0.3 * rng.normal(size=(dX, dU))
-    Q = np.diag(rng.uniform(0.5, 2.0, dX))
-    R = np.diag(rng.uniform(0.1, 1.0, dU))
-    Fm = np.tile(np.concatenate([A, B], axis=1), (T, 1, 1))
-    dyn = LinearDynamics(Fm, np.zeros((T, dX)), np.tile(1e-4 * np.eye(dX), (T, 1, 1)))
-    Cm = np.tile(np.block([[Q, np.zeros((dX, dU))], [np.zeros((dU, dX)), R]]), (T, 1, 1))
-    info = TrajInfo(dyn, Cm, np.zeros((T, dX + dU)), np.zeros(T), rng.normal(size=dX), 1e-3 * np.eye(dX))
-    return A, B, Q, R, info
+from wgps.trajopt import (
+    TrajOptConfig,
+    backward,
+    estimate_cost,
+    forward,
+    kl_divergence,
+    new_step_multiplier,
+    update,
+)
 
 
 def test_lqr_equals_riccati():
@@ -58,6 +53,52 @@ def test_kl_constraint_met(step_mult):
     assert kl == pytest.approx(kl_divergence(mu, sigma, ctrl, ref))
 
 
+def test_a_larger_kl_bound_improves_the_expected_cost_more():
+    T, dX, dU = 8, 4, 2
+    _, _, _, _, info = linear_problem(T, dX, dU, seed=1)
+    rng = np.random.default_rng(2)
+    ref = LinearGaussianController(
+        0.1 * rng.normal(size=(T, dU, dX)), rng.normal(size=(T, dU)), np.tile(np.eye(dU), (T, 1, 1))
+    )
+    cfg = TrajOptConfig(kl_step=0.05)
+    costs = [estimate_cost(ref, info)] + [estimate_cost(update(info, ref, m, cfg)[0], info) for m in (0.1, 1.0, 3.0)]
+    assert costs == sorted(costs, reverse=True) and costs[-1] < 0.8 * costs[0]  # measured: 98.5, 89.0, 71.6, 58.7
+
+
+@pytest.mark.parametrize(
+    "actual, factor",
+    [
+        (90.0, 5.0),  # the improvement came as predicted: grow (at most 5x per iteration)
+        (80.0, 5.0),  # better than predicted: grow
+        (92.0, 2.5),  # 8 of the predicted 10: predicted / (2 (predicted - actual)) = 10 / 4
+        (95.0, 1.0),  # half the predicted improvement: keep the step
+        (100.0, 0.5),  # no improvement: shrink
+        (110.0, 0.25),  # worse than before: shrink more
+        (1e4, 0.1),  # far worse: shrink, but at most 10x per iteration
+    ],
+)
+def test_step_multiplier_follows_how_well_the_improvement_was_predicted(actual, factor):
+    # previous cost 100, predicted 90: a predicted improvement of 10.
+    assert new_step_multiplier(100.0, 90.0, actual, 1.0, TrajOptConfig()) == pytest.approx(factor)
+    assert new_step_multiplier(100.0, 90.0, actual, 0.4, TrajOptConfig()) == pytest.approx(0.4 * factor)
+
+
+def test_step_multiplier_shrinks_when_the_model_predicts_no_improvement():
+    # The new controller is predicted worse than the old one: the model is not to be trusted.
+    assert new_step_multiplier(100.0, 110.0, 105.0, 1.0, TrajOptConfig()) == pytest.approx(0.1)
+    assert new_step_multiplier(100.0, 110.0, 120.0, 1.0, TrajOptConfig()) == pytest.approx(0.1)
+
+
+def test_step_multiplier_is_clipped_to_its_bounds():
+    cfg = TrajOptConfig()  # min_step_mult 0.01, max_step_mult 10
+    assert new_step_multiplier(100.0, 90.0, 90.0, 4.0, cfg) == pytest.approx(cfg.max_step_mult)  # 20 -> 10
+    assert new_step_multiplier(100.0, 90.0, 1e4, 0.05, cfg) == pytest.approx(cfg.min_step_mult)  # 0.005 -> 0.01
+    narrow = TrajOptConfig(min_step_mult=0.5, max_step_mult=2.0)
+    assert new_step_multiplier(100.0, 90.0, 90.0, 1.0, narrow) == pytest.approx(2.0)
+    assert new_step_multiplier(100.0, 90.0, 100.0, 1.0, narrow) == pytest.approx(0.5)
+    assert new_step_multiplier(100.0, 90.0, 95.0, 1.0, narrow) == pytest.approx(1.0)  # inside: untouched
+
+
 def test_cost_derivatives_match_finite_differences():
     rng = np.random.default_rng(0)
     cost = GraspCost(CostConfig(final_multiplier=3.0))
@@ -89,6 +130,7 @@ def test_cost_derivatives_match_finite_differences():
     assert np.allclose(cost.grasp_term(np.array([True, False])), [-10.0, 1.0])
 
 
+@pytest.mark.slow
 def test_tiny_trajopt_run_lowers_cost(tmp_path):
     from wgps.algorithm import TrajOptAlgorithm
     from wgps.config import WorldConfig, load_config

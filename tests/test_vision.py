@@ -1,4 +1,4 @@
-"""Vision pre-training on a tiny rendered dataset."""
+"""Vision pre-training: a tiny rendered dataset, and training that learns where things are in an image."""
 
 from __future__ import annotations
 
@@ -10,7 +10,33 @@ from wgps.errors import WgpsError
 from wgps.policy.vision import generate_dataset, load_dataset, train_vision
 
 
-def test_dataset_and_training(tmp_path):
+def _squares(n: int, size: int = 40, seed: int = 0):
+    """Images of a bright square on grey at random places; 18 labels [m] that are linear in its position."""
+    rng = np.random.default_rng(seed)
+    pos = rng.integers(4, size - 9, size=(n, 2))
+    images = np.full((n, size, size, 3), 60, np.uint8)
+    for i, (r, c) in enumerate(pos):
+        images[i, r : r + 5, c : c + 5] = 255
+    labels = pos @ (0.01 * rng.normal(size=(2, 18))) + 0.1 * rng.normal(size=18)
+    return images, labels.astype(np.float32)
+
+
+def test_training_learns_where_the_square_is(one_torch_thread):
+    images, labels = _squares(60)
+    _, untrained = train_vision(images, labels, epochs=0, batch_size=16, lr=3e-3, progress=False)
+    _, trained = train_vision(images, labels, epochs=30, batch_size=16, lr=3e-3, progress=False)
+    assert trained["test_images"] == 6 and len(trained["train_loss"]) == 30
+    assert trained["train_loss"][-1] < 0.2 * trained["train_loss"][0]
+    # Held-out error per point [cm]: far below the untrained net's, and below guessing the mean label,
+    # so the net reads the square's position from the image (measured: 2.5 / 50 / 16 cm).
+    guess = 100 * np.linalg.norm((labels - labels.mean(axis=0)).reshape(-1, 6, 3), axis=-1).mean()
+    for key in ("test_gripper_error_cm", "test_object_error_cm"):
+        assert trained[key] < 0.25 * untrained[key], key
+        assert trained[key] < 0.5 * guess, key
+
+
+@pytest.mark.slow
+def test_rendered_dataset(tmp_path, one_torch_thread):
     cfg = load_config(WorldConfig)
     shards = generate_dataset(cfg, 12, tmp_path / "data", batch=4, progress=False)
     assert len(shards) == 3  # one per primitive
@@ -19,9 +45,22 @@ def test_dataset_and_training(tmp_path):
     assert labels.shape == (12, 18)
     # Labels are world points near the workspace: gripper above the table, object points at the grasp.
     assert np.all(labels[:, 2::3] > 0.74) and np.all(np.abs(labels[:, 9:] - labels[:, 9:].mean(0)).max() < 0.4)
+    # The 3 gripper points are rigidly attached to the hand: their distances are the same in every image.
+    pts = labels[:, :9].reshape(12, 3, 3)
+    spans = np.linalg.norm(pts[:, [0, 0, 1]] - pts[:, [1, 2, 2]], axis=-1)
+    assert np.allclose(spans, spans[0], atol=1e-4)
+    assert np.ptp(pts[:, 0], axis=0).max() > 0.05  # ... while the arm moved between images
     assert len({img.tobytes() for img in images}) == 12  # every configuration looks different
-    net, metrics = train_vision(images, labels, epochs=2, batch_size=4, progress=False)
-    assert np.isfinite(metrics["test_gripper_error_cm"]) and len(metrics["train_loss"]) == 2
+    _, untrained = train_vision(images, labels, epochs=0, batch_size=4, progress=False)
+    _, trained = train_vision(images, labels, epochs=3, batch_size=4, progress=False)
+    assert len(trained["train_loss"]) == 3 and trained["train_loss"][-1] < trained["train_loss"][0]
+    # Even a few epochs on 11 images beat the untrained net on the held-out image.
+    assert trained["test_gripper_error_cm"] < untrained["test_gripper_error_cm"]
+
+
+def test_missing_dataset_is_named(tmp_path):
+    with pytest.raises(WgpsError, match="no complete dataset"):
+        load_dataset(tmp_path)
 
 
 def test_conv1_init_checks_shape(tmp_path):
@@ -36,3 +75,14 @@ def test_conv1_init_checks_shape(tmp_path):
         train_vision(
             images, np.zeros((4, 18), dtype=np.float32), epochs=1, conv1_init=tmp_path / "none.pt", progress=False
         )
+
+
+def test_conv1_init_is_loaded(tmp_path):
+    import torch
+
+    weight = torch.randn(32, 3, 7, 7)
+    path = tmp_path / "w.pt"
+    torch.save({"weight": weight}, path)
+    images, labels = _squares(4, size=40)
+    net, _ = train_vision(images, labels, epochs=0, conv1_init=path, progress=False)
+    assert torch.equal(net.encoder.conv[0].weight, weight)

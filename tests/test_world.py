@@ -69,6 +69,7 @@ def test_gravity_compensation_holds_and_gravity_pulls():
     assert np.abs(fd - 0.5 * (x[0, 23:] + x1[0, 23:])).max() < 0.05 * np.abs(fd).max() + 1e-3
 
 
+@pytest.mark.slow
 def test_batched_worlds_match_single_world():
     rng = np.random.default_rng(0)
     conds = np.array([[0.0, 0.0, 0.0], [0.03, -0.02, 0.4], [-0.02, 0.03, 1.0]])
@@ -119,7 +120,11 @@ def test_bad_torques_and_nan(cylinder_world):
     assert np.isfinite(w.state()).all()
 
 
-@pytest.mark.parametrize("name", ["cylinder", "cube", "sphere", "duck", "nut", "mechanical_part"])
+@pytest.mark.parametrize(
+    "name",
+    ["cylinder"]
+    + [pytest.param(n, marks=pytest.mark.slow) for n in ["cube", "sphere", "duck", "nut", "mechanical_part"]],
+)
 def test_objects_rest_on_the_table(name):
     """At the episode's substeps and friction, an untouched object stays put (no contact chatter)."""
     w = make_world(1, f"scene.object={name}")
@@ -129,3 +134,23 @@ def test_objects_rest_on_the_table(name):
     p1 = w.object_poses()[0]
     assert np.linalg.norm(p1[:3] - p0[:3]) < 3e-3
     assert abs(p1[3:] @ p0[3:]) > np.cos(np.radians(5.0) / 2)  # turned by less than 5 degrees
+
+
+@pytest.mark.slow
+def test_a_grasp_that_misses_the_object_fails(cylinder_world):
+    """Closing the gripper where it starts (well above the object) must be judged a failure."""
+    w = cylinder_world
+    x = w.reset()
+    assert np.linalg.norm(x[0, 14:23].reshape(3, 3), axis=1).min() > 0.1  # the gripper is > 10 cm off
+    p0 = w.object_poses()[0]
+    out = w.grasp()
+    assert out.success.tolist() == [False]
+    assert abs(out.lift[0]) < 2e-3  # the object still stands on the table ...
+    assert np.linalg.norm(w.object_poses()[0, :3] - p0[:3]) < 2e-3  # ... untouched
+    assert out.offset[0] > w.cfg.grasp.max_offset and out.slip[0] < 2e-3
+    # The grasp leaves the episode's settings behind: after a reset, zero torques hold the arm again.
+    w.reset()
+    for _ in range(5):
+        x = w.step(np.zeros((1, 7)))
+    assert np.abs(x[0, :7] - w.initial_q).max() < 2e-3
+    w.reset()

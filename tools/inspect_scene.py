@@ -3,6 +3,7 @@
 python tools/inspect_scene.py scenes/task.usda                 # readable summary
 python tools/inspect_scene.py scenes/task.usda --json          # the same as JSON
 python tools/inspect_scene.py scenes/task.usda --validate      # exit 1 with one line per problem
+python tools/inspect_scene.py scenes/task.usda --camera.width 320 --camera.height 240  # any config override
 python tools/inspect_scene.py scenes/task.usda --render view.png
 python tools/inspect_scene.py scenes/task.usda --record rollout.usda --steps 100
 python tools/inspect_scene.py scenes/task.usda --object duck   # any catalogue name or mesh file
@@ -20,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from wgps.config import WorldConfig, load_config
+from wgps.config import WorldConfig, load_config, split_cli_overrides
 from wgps.errors import WgpsError, cli_main
 from wgps.scene import stage as scene_stage
 
@@ -96,7 +97,7 @@ def summarise(world) -> dict:
             "position": np.round(cam.camera_to_world[:3, 3], 4).tolist(),
             "forward": np.round(-cam.camera_to_world[:3, 2], 4).tolist(),
             "vertical_fov_deg": round(math.degrees(cam.vertical_fov), 3),
-            "resolution": [cam.width, cam.height],
+            "resolution": [world.cfg.camera.width, world.cfg.camera.height],
         },
         "table_top_z": round(task.table_top_z, 4),
         "robot": {
@@ -149,8 +150,42 @@ def print_summary(s: dict) -> None:
         print(f"  {sh['type']:<11} on {sh['body']:<24} {coll:<8} size {sh['size']} {material}")
 
 
+def validate(path: Path, cfg: WorldConfig | None = None) -> int:
+    """Print one ``invalid:`` line per problem of the stage (and of ``cfg.scene.object`` substituted), or
+    ``ok:`` with the camera's resolution (and whether ``cfg.camera`` renders it); the exit status (1: problems)."""
+    try:
+        stage = scene_stage._open_stage(path)
+    except WgpsError as exc:
+        print(f"invalid: {exc}")
+        return 1
+    problems = scene_stage.validate_stage(stage, path)
+    if not problems and cfg is not None and cfg.scene.object:
+        try:
+            scene_stage.load_task(cfg.scene)
+        except WgpsError as exc:
+            problems.append(str(exc))
+    for p in problems:
+        print(f"invalid: {p}")
+    if problems:
+        return 1
+    cam = scene_stage._camera(stage)
+    if cam.width is None:
+        res = "declares no wgps:resolution: images are camera.width x camera.height of the config"
+    else:
+        res = f"{cam.width}x{cam.height} px"
+        if cfg is not None and (cam.width, cam.height) != (cfg.camera.width, cfg.camera.height):
+            res += (
+                f" (the config renders {cfg.camera.width}x{cfg.camera.height}: run with --camera.width {cam.width} "
+                f"--camera.height {cam.height})"
+            )
+    print(f"ok: {path}")
+    print(f"camera {cam.prim_path}: {res}, vertical fov {math.degrees(cam.vertical_fov):.2f} deg")
+    return 0
+
+
 @cli_main
 def main(argv: list[str] | None = None) -> int:
+    argv, overrides = split_cli_overrides(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("stage", help="task stage (.usda)")
     parser.add_argument("--object", default="", help="substitute the target object (catalogue name or mesh file)")
@@ -162,22 +197,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=100, help="control steps to record")
     args = parser.parse_args(argv)
 
-    if args.validate:
-        path = Path(args.stage)
-        try:
-            stage = scene_stage._open_stage(path)
-        except WgpsError as exc:
-            print(f"invalid: {exc}")
-            return 1
-        problems = scene_stage.validate_stage(stage, path)
-        for p in problems:
-            print(f"invalid: {p}")
-        if not problems:
-            print(f"ok: {path}")
-        return 1 if problems else 0
-
-    overrides = [f"scene.stage={args.stage}"] + ([f"scene.object={args.object}"] if args.object else [])
+    overrides = [f"scene.stage={args.stage}"] + ([f"scene.object={args.object}"] if args.object else []) + overrides
     cfg = load_config(WorldConfig, args.config, overrides)
+    if args.validate:
+        return validate(Path(args.stage), cfg)
     from wgps.world import World
 
     world = World(cfg, num_worlds=1)

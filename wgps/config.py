@@ -2,9 +2,10 @@
 
 A TOML file has one table per concern (``[scene]``, ``[sim]``, ``[dynamics]``, ...) plus top-level
 scalars (``seed``). On the command line, ``--sim.substeps 32`` overrides one field. Unknown keys,
-wrongly typed values and values outside a field's ``Literal`` choices raise :class:`ConfigError`
-naming the key. :func:`config_help` lists every key; :func:`from_snapshot` reads the configs that
-older versions saved with their runs.
+wrongly typed values, values outside a field's ``Literal`` choices and numbers that are not finite or
+outside a field's :class:`Range` (declared with the field: ``Annotated[int, Range(ge=1)]``) raise
+:class:`ConfigError`, one line naming the key, the value, the rule and the fix. :func:`config_help`
+lists every key; :func:`from_snapshot` reads the configs that older versions saved with their runs.
 """
 
 from __future__ import annotations
@@ -15,12 +16,14 @@ import difflib
 import functools
 import inspect
 import json
+import math
+import re
 import textwrap
 import tomllib
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from wgps.errors import WgpsError
 
@@ -32,6 +35,45 @@ class ConfigError(WgpsError):
     """A configuration key or value is wrong."""
 
 
+def _num(x) -> str:
+    return str(x) if isinstance(x, int) else f"{x:g}"
+
+
+@dataclass(frozen=True)
+class Range:
+    """The interval a numeric config field allows, as ``Annotated[float, Range(gt=0)]``: any subset of
+    ``ge`` (>=), ``gt`` (>), ``le`` (<=) and ``lt`` (<). Every float must also be finite."""
+
+    ge: float | None = None
+    gt: float | None = None
+    le: float | None = None
+    lt: float | None = None
+
+    def __post_init__(self):
+        if self.ge is not None and self.gt is not None or self.le is not None and self.lt is not None:
+            raise TypeError("Range: give at most one lower bound (ge/gt) and one upper bound (le/lt)")
+
+    def __contains__(self, x) -> bool:
+        return (
+            (self.ge is None or x >= self.ge)
+            and (self.gt is None or x > self.gt)
+            and (self.le is None or x <= self.le)
+            and (self.lt is None or x < self.lt)
+        )
+
+    def __str__(self) -> str:
+        """``>= 1``, ``> 0``, ``in [0, 40]``, ``in (0, 1]``, or empty for no bound."""
+        lo = ("[", self.ge) if self.ge is not None else ("(", self.gt) if self.gt is not None else None
+        hi = ("]", self.le) if self.le is not None else (")", self.lt) if self.lt is not None else None
+        if lo and hi:
+            return f"in {lo[0]}{_num(lo[1])}, {_num(hi[1])}{hi[0]}"
+        if lo:
+            return f"{'>=' if lo[0] == '[' else '>'} {_num(lo[1])}"
+        if hi:
+            return f"{'<=' if hi[0] == ']' else '<'} {_num(hi[1])}"
+        return ""
+
+
 @dataclass
 class SceneConfig:
     """What is simulated: the USD stage and the target object."""
@@ -41,9 +83,9 @@ class SceneConfig:
     object: str = ""
     """Target object: a name in scenes/objects (cylinder, cube, sphere, duck, nut, mechanical_part) or a
     mesh/USD file path (STL/OBJ/PLY/USD); empty keeps the stage's own object."""
-    object_scale: float = 1.0
+    object_scale: Annotated[float, Range(gt=0)] = 1.0
     """Uniform scale applied to a user-supplied mesh file (mesh units -> metres)."""
-    object_mass: float = 0.1
+    object_mass: Annotated[float, Range(gt=0)] = 0.1
     """Mass [kg] given to a user-supplied mesh file."""
     conditions: list[list[float]] = field(default_factory=lambda: [[0.0, 0.0, 0.0]])
     """Object placements (conditions) as [dx, dy, yaw]: offsets [m] from the stage's placement and yaw [rad]."""
@@ -57,32 +99,32 @@ class SimConfig:
     """Warp device: "cpu", "cuda" or "cuda:N"."""
     solver: Literal["featherstone"] = "featherstone"
     """Physics solver of the episode and the grasp ("featherstone"; differentiable)."""
-    control_hz: float = 40.0
+    control_hz: Annotated[float, Range(gt=0)] = 40.0
     """Control rate [Hz]: one torque command per control step."""
-    horizon: int = 100
-    """Episode length T [control steps]."""
-    substeps: int = 16
+    horizon: Annotated[int, Range(ge=2)] = 100
+    """Episode length T [control steps] (the dynamics need one transition at least)."""
+    substeps: Annotated[int, Range(ge=1)] = 16
     """Physics substeps per control step during the episode."""
-    collide_every: int = 1
+    collide_every: Annotated[int, Range(ge=1)] = 1
     """Run collision detection every this many episode substeps (the grasp phase always runs it every substep)."""
-    grasp_substeps: int = 64
+    grasp_substeps: Annotated[int, Range(ge=1)] = 64
     """Physics substeps per control step while closing, lifting and returning (contact-rich)."""
-    armature: float = 0.1
+    armature: Annotated[float, Range(ge=0)] = 0.1
     """Rotor inertia added to each arm joint [kg m^2] (stabilises Featherstone; Baxter's motors have it)."""
-    finger_armature: float = 0.05
+    finger_armature: Annotated[float, Range(ge=0)] = 0.05
     """Added inertia of each finger joint [kg]."""
     use_tile_gemm: bool = True
     """Featherstone's tiled solve (~3x faster for many worlds)."""
-    contact_ke: float = 1.0e4
+    contact_ke: Annotated[float, Range(gt=0)] = 1.0e4
     """Contact normal stiffness [N/m]."""
-    contact_kd: float = 1.0
+    contact_kd: Annotated[float, Range(ge=0)] = 1.0
     """Contact normal damping [N s/m]."""
-    contact_kf: float = 60.0
+    contact_kf: Annotated[float, Range(ge=0)] = 60.0
     """Contact tangential (viscous) friction coefficient [N s/m] of the grasp phase; the lever on slip
     (STACK_NOTES). Stable while (contacts x kf x dt_substep / object mass) stays below ~1."""
-    episode_contact_kf: float = 5.0
+    episode_contact_kf: Annotated[float, Range(ge=0)] = 5.0
     """The same during the episode, whose coarser substeps need a smaller kf for an object resting on the table."""
-    contact_mu: float = 1.0
+    contact_mu: Annotated[float, Range(ge=0)] = 1.0
     """Coulomb friction coefficient (caps the tangential force)."""
     gravity_compensation: bool = True
     """Add g(q) to the commanded torques, as Baxter's controller does; actions are torques on top of it."""
@@ -92,33 +134,33 @@ class SimConfig:
 class GripperConfig:
     """The parallel gripper's actuation."""
 
-    grip_force: float = 10.0
+    grip_force: Annotated[float, Range(gt=0)] = 10.0
     """Closing force of each finger [N]."""
-    finger_kp: float = 400.0
+    finger_kp: Annotated[float, Range(ge=0)] = 400.0
     """Stiffness of the finger position hold while open [N/m]."""
-    finger_kd: float = 20.0
+    finger_kd: Annotated[float, Range(ge=0)] = 20.0
     """Finger damping [N s/m] (limits closing speed to grip_force / finger_kd)."""
-    pad_tilt_deg: float = 0.0
-    """Inward tilt of each finger [deg]: a V-jaw whose squeeze also lifts a round object."""
+    pad_tilt_deg: Annotated[float, Range(ge=0, le=40)] = 0.0
+    """Inward tilt of each finger [deg]: a V-jaw whose squeeze also lifts a round object (near 43 the tips meet)."""
 
 
 @dataclass
 class GraspConfig:
     """The grasp routine run after an episode, and its success check."""
 
-    close_steps: int = 16
+    close_steps: Annotated[int, Range(ge=1)] = 16
     """Control steps to close the fingers."""
-    return_steps: int = 40
+    return_steps: Annotated[int, Range(ge=1)] = 40
     """Control steps to bring the arm back to its initial configuration."""
-    hold_steps: int = 10
+    hold_steps: Annotated[int, Range(ge=0)] = 10
     """Control steps held at the initial configuration before judging."""
-    arm_kp: float = 300.0
+    arm_kp: Annotated[float, Range(ge=0)] = 300.0
     """Joint stiffness of the arm's position hold during the return [N m/rad]."""
-    arm_kd: float = 30.0
+    arm_kd: Annotated[float, Range(ge=0)] = 30.0
     """Joint damping of the arm's position hold during the return [N m s/rad]."""
-    min_lift: float = 0.05
+    min_lift: Annotated[float, Range(ge=0)] = 0.05
     """Success: the object's lowest point must be this far above the table [m]."""
-    max_offset: float = 0.06
+    max_offset: Annotated[float, Range(gt=0)] = 0.06
     """Success: the object's centre must be within this distance of the grasp centre [m]."""
 
 
@@ -126,10 +168,10 @@ class GraspConfig:
 class CameraConfig:
     """The fixed camera's image."""
 
-    width: int = 150
+    width: Annotated[int, Range(ge=8)] = 150
     """Image width [px]."""
-    height: int = 150
-    """Image height [px]."""
+    height: Annotated[int, Range(ge=8)] = 150
+    """Image height [px]; MDGPS needs a square image of at least 31 px (its conv layers)."""
     shadows: bool = False
     """Ray-traced shadows (about twice the render time)."""
 
@@ -142,23 +184,23 @@ class DynamicsConfig:
     """"analytic" (Newton's differentiable step), "fitted" (GPS's regression with a GMM prior) or "analytic+fitted"."""
     analytic_mode: Literal["tape", "fd"] = "tape"
     """Analytic Jacobians by "tape" (reverse mode, wp.Tape) or "fd" (batched one-sided finite differences)."""
-    fd_eps: float = 1e-3
+    fd_eps: Annotated[float, Range(gt=0)] = 1e-3
     """Perturbation of the "fd" mode [rad, rad/s, N m]."""
-    covar_floor: float = 1e-6
+    covar_floor: Annotated[float, Range(ge=0)] = 1e-6
     """Added to the analytic model's residual covariance (its noise estimate)."""
-    buffer_trajectories: int = 20
+    buffer_trajectories: Annotated[int, Range(ge=1)] = 20
     """Fitted: recent trajectories kept for the GMM prior."""
-    min_samples_per_cluster: int = 20
+    min_samples_per_cluster: Annotated[int, Range(ge=1)] = 20
     """Fitted: mixture points per cluster at least."""
-    max_clusters: int = 50
+    max_clusters: Annotated[int, Range(ge=2)] = 50
     """Fitted: mixture clusters at most."""
-    prior_strength: float = 1.0
+    prior_strength: Annotated[float, Range(ge=0)] = 1.0
     """Fitted: weight of the GMM prior."""
-    regularization: float = 1e-6
+    regularization: Annotated[float, Range(ge=0)] = 1e-6
     """Fitted: ridge added to the (x, u) block of the joint covariance."""
-    em_iterations: int = 100
+    em_iterations: Annotated[int, Range(ge=1)] = 100
     """Fitted: EM iterations of the mixture fit."""
-    analytic_prior_samples: float = 20.0
+    analytic_prior_samples: Annotated[float, Range(ge=0)] = 20.0
     """analytic+fitted: weight of the analytic prior, in pseudo-samples."""
 
 
@@ -166,21 +208,21 @@ class DynamicsConfig:
 class CostConfig:
     """Weights of the study's cost (PAPER.md, section Cost)."""
 
-    w_l2: float = 10.0
+    w_l2: Annotated[float, Range(ge=0)] = 10.0
     """Quadratic distance weight (pulls the gripper in from far away)."""
-    w_log: float = 1.0
+    w_log: Annotated[float, Range(ge=0)] = 1.0
     """Log distance weight (rewards precise placement)."""
-    w_u: float = 1.0
+    w_u: Annotated[float, Range(ge=0)] = 1.0
     """Action weight on |u|^2 [per (N m)^2]."""
-    w_g: float = 1.0
+    w_g: Annotated[float, Range(ge=0)] = 1.0
     """Grasp term weight."""
-    alpha: float = 1e-5
+    alpha: Annotated[float, Range(gt=0)] = 1e-5
     """Offset inside the log [m^2]."""
     grasp_success: float = -10.0
     """C_grasp of a successful grasp."""
     grasp_failure: float = 1.0
     """C_grasp of a failed grasp."""
-    final_multiplier: float = 1.0
+    final_multiplier: Annotated[float, Range(ge=0)] = 1.0
     """Weight of the distance terms at the last step relative to the others (GPS's wp_final_multiplier)."""
     lqr_hessian: Literal["exact", "gauss_newton"] = "gauss_newton"
     """Hessian the LQR step uses: "exact", or "gauss_newton" (drops the log term's negative radial curvature)."""
@@ -190,23 +232,23 @@ class CostConfig:
 class TrajOptConfig:
     """Settings of the KL-constrained LQR step."""
 
-    kl_step: float = 0.2
+    kl_step: Annotated[float, Range(gt=0)] = 0.2
     """Base KL bound per time step (GPS's kl_step); the bound is kl_step x step multiplier x T."""
-    min_step_mult: float = 0.01
+    min_step_mult: Annotated[float, Range(gt=0)] = 0.01
     """Lower bound of the step multiplier."""
-    max_step_mult: float = 10.0
+    max_step_mult: Annotated[float, Range(gt=0)] = 10.0
     """Upper bound of the step multiplier."""
-    min_eta: float = 1e-8
+    min_eta: Annotated[float, Range(gt=0)] = 1e-8
     """Smallest dual variable tried."""
-    max_eta: float = 1e16
+    max_eta: Annotated[float, Range(gt=0)] = 1e16
     """Largest dual variable before giving up."""
-    max_dual_iterations: int = 50
+    max_dual_iterations: Annotated[int, Range(ge=1)] = 50
     """Dual (eta) search iterations at most."""
-    entropy_multiplier: float = 1e-4
+    entropy_multiplier: Annotated[float, Range(ge=0)] = 1e-4
     """GPS's max-entropy term: the cost is divided by (eta + this)."""
-    init_var: float = 1.0
+    init_var: Annotated[float, Range(gt=0)] = 1.0
     """Variance of the initial controller's torque noise [(N m)^2]."""
-    init_pd_omega: float = 2.0
+    init_pd_omega: Annotated[float, Range(ge=0)] = 2.0
     """Natural frequency [rad/s] of the initial controller's PD hold of the initial pose."""
 
 
@@ -216,17 +258,17 @@ class AlgorithmConfig:
 
     mode: Literal["trajopt", "mdgps"] = "trajopt"
     """"trajopt": controllers per condition only (the C-step alone); "mdgps": with the CNN policy."""
-    iterations: int = 10
+    iterations: Annotated[int, Range(ge=1)] = 10
     """Iterations of sample -> fit dynamics -> C-step (-> S-step)."""
-    frozen_conv_iterations: int = 15
+    frozen_conv_iterations: Annotated[int, Range(ge=0)] = 15
     """MDGPS: the first iterations train the policy with the conv layers frozen (motor-skill pre-training)."""
     objects: list[str] = field(default_factory=list)
     """MDGPS training objects (catalogue names or mesh paths); empty: scene.object. Samples split evenly."""
     sample_on: Literal["policy", "controllers"] = "policy"
     """MDGPS: draw samples from the "policy" (after the first iteration) or from the "controllers"."""
-    samples_per_condition: int = 5
+    samples_per_condition: Annotated[int, Range(ge=2)] = 5
     """Trajectories sampled per condition per iteration (batched as worlds), split between the objects."""
-    initial_state_var: float = 1e-6
+    initial_state_var: Annotated[float, Range(gt=0)] = 1e-6
     """Floor of the initial-state covariance."""
 
 
@@ -234,17 +276,17 @@ class AlgorithmConfig:
 class PolicyConfig:
     """The policy and its S-step (supervised regression onto the controllers)."""
 
-    sstep_iterations: int = 400
+    sstep_iterations: Annotated[int, Range(ge=1)] = 400
     """Adam steps per S-step while the conv layers are frozen (fully connected part only)."""
-    full_sstep_iterations: int = 150
+    full_sstep_iterations: Annotated[int, Range(ge=1)] = 150
     """Adam steps per S-step once the whole network trains (each step runs the conv layers)."""
-    batch_size: int = 64
+    batch_size: Annotated[int, Range(ge=1)] = 64
     """Time steps per Adam step."""
-    lr: float = 1e-3
+    lr: Annotated[float, Range(gt=0)] = 1e-3
     """Adam learning rate."""
-    weight_decay: float = 1e-4
+    weight_decay: Annotated[float, Range(ge=0)] = 1e-4
     """L2 weight decay of Adam."""
-    linearization_prior: float = 1.0
+    linearization_prior: Annotated[float, Range(ge=0)] = 1.0
     """Weight [samples] of the pooled regression prior in the policy's linear-Gaussian fit."""
 
 
@@ -252,13 +294,13 @@ class PolicyConfig:
 class VisionConfig:
     """Vision pre-training: the rendered dataset and the network whose conv layers start the policy."""
 
-    images: int = 2000
+    images: Annotated[int, Range(ge=2)] = 2000
     """Images in the dataset (primitives at random placements, arm at random)."""
-    epochs: int = 20
+    epochs: Annotated[int, Range(ge=1)] = 20
     """Training epochs."""
-    batch_size: int = 64
+    batch_size: Annotated[int, Range(ge=1)] = 64
     """Images per Adam step."""
-    lr: float = 1e-3
+    lr: Annotated[float, Range(gt=0)] = 1e-3
     """Adam learning rate."""
     conv1_init: str = ""
     """File with first-layer weights [32, 3, 7, 7] (e.g. cut from an ImageNet net); empty: random."""
@@ -270,7 +312,7 @@ class VisionConfig:
 class WorldConfig:
     """The whole configuration; the world reads seed, scene, sim, gripper, grasp and camera."""
 
-    seed: int = 0
+    seed: Annotated[int, Range(ge=0, le=2**63 - 1)] = 0
     """Random seed of placements and noise."""
     scene: SceneConfig = field(default_factory=SceneConfig)
     sim: SimConfig = field(default_factory=SimConfig)
@@ -285,27 +327,104 @@ class WorldConfig:
     vision: VisionConfig = field(default_factory=VisionConfig)
 
     def validate(self) -> WorldConfig:
-        s = self.sim
-        for name in ("substeps", "grasp_substeps", "horizon", "collide_every"):
-            if getattr(s, name) < 1:
-                raise ConfigError(f"sim.{name} must be >= 1, got {getattr(s, name)}")
-        if s.control_hz <= 0:
-            raise ConfigError(f"sim.control_hz must be > 0, got {s.control_hz}")
-        if not s.device.startswith(("cpu", "cuda")):
-            raise ConfigError(f"sim.device = {s.device!r}: expected 'cpu', 'cuda' or 'cuda:N'")
-        for c in self.scene.conditions:
-            if len(c) != 3:
-                raise ConfigError(f"scene.conditions entries are [dx, dy, yaw], got {c}")
-        if self.scene.object_scale <= 0 or self.scene.object_mass <= 0:
-            raise ConfigError("scene.object_scale and scene.object_mass must be > 0")
-        a = self.algorithm
-        if not 0 <= a.frozen_conv_iterations:
-            raise ConfigError(f"algorithm.frozen_conv_iterations must be >= 0, got {a.frozen_conv_iterations}")
-        if self.algorithm.iterations < 1 or self.algorithm.samples_per_condition < 2:
-            raise ConfigError("algorithm.iterations must be >= 1 and algorithm.samples_per_condition >= 2")
-        if self.camera.width < 8 or self.camera.height < 8:
-            raise ConfigError("camera.width and camera.height must be >= 8")
+        """Check every value against its type and its field's :class:`Range` (every float finite), then the
+        rules that tie fields together; the first problem raises :class:`ConfigError`, one line naming the
+        key, the value, the rule and the fix. Returns ``self``; :func:`load_config` calls it."""
+        conditions = self.scene.conditions
+        if not isinstance(conditions, list) or not conditions:
+            raise _bad("scene.conditions", conditions, "must be a list of one or more [dx, dy, yaw] entries")
+        for i, c in enumerate(conditions):
+            if not (isinstance(c, list) and len(c) == 3 and all(_is_number(v) and _finite(v) for v in c)):
+                raise _bad(
+                    "scene.conditions", conditions, f"entry {i} = {_show(c)} must be three finite numbers [dx, dy, yaw]"
+                )
+        _check_fields(self, "")
+        s, t, cam = self.sim, self.trajopt, self.camera
+        if not (isinstance(s.device, str) and re.fullmatch(r"cpu|cuda(:\d+)?", s.device)):
+            raise _bad("sim.device", s.device, "must be 'cpu', 'cuda' or 'cuda:N'")
+        _ordered("trajopt.min_step_mult", t.min_step_mult, "trajopt.max_step_mult", t.max_step_mult)
+        _ordered("trajopt.min_eta", t.min_eta, "trajopt.max_eta", t.max_eta)
+        if self.algorithm.mode == "mdgps" and not cam.width == cam.height >= MIN_POLICY_IMAGE:
+            raise ConfigError(
+                f"config keys 'camera.width' = {cam.width} and 'camera.height' = {cam.height}: algorithm.mode "
+                f"'mdgps' needs a square image of at least {MIN_POLICY_IMAGE} px (the policy's conv layers) "
+                f"({_fix('camera.width', 'camera.height')})"
+            )
         return self
+
+
+#: Smallest square image the policy's conv layers (7x7 stride 2, 5x5 stride 2, 5x5) reduce to one pixel.
+MIN_POLICY_IMAGE = 31
+
+
+# -- validation --------------------------------------------------------------------------------
+
+
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def _finite(x) -> bool:
+    return isinstance(x, int) or math.isfinite(x)  # an int is finite however large (and too large for isfinite)
+
+
+def _show(value, limit: int = 80) -> str:
+    """``repr(value)`` on one line, shortened to ``limit`` characters."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _printable(text) -> str:
+    """``text`` as it is if it prints on one line, else as ``repr`` (escaped)."""
+    text = str(text)
+    return text if text.isprintable() else repr(text)
+
+
+def _fix(*keys: str) -> str:
+    flags = " / ".join(f"--{k} VALUE" for k in keys if "." in k)  # top-level keys have no override flag
+    return f"set {'it' if len(keys) == 1 else 'them'} in the config file" + (f" or with {flags}" if flags else "")
+
+
+def _bad(key: str, value, rule: str) -> ConfigError:
+    return ConfigError(f"config key {key!r} = {_show(value)}: {rule} ({_fix(key)})")
+
+
+def _ordered(lo_key: str, lo, hi_key: str, hi) -> None:
+    if lo > hi:
+        lo_name, hi_name = lo_key.rsplit(".", 1)[-1], hi_key.rsplit(".", 1)[-1]
+        raise ConfigError(
+            f"config keys {lo_key!r} = {_show(lo)} and {hi_key!r} = {_show(hi)}: {lo_name} must be <= {hi_name} "
+            f"({_fix(lo_key, hi_key)})"
+        )
+
+
+def _nonfinite_at(value) -> str | None:
+    """Index path (``[0][2]``) of the first non-finite float in nested lists, or None."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return ""
+    if isinstance(value, list):
+        for i, v in enumerate(value):
+            if (sub := _nonfinite_at(v)) is not None:
+                return f"[{i}]{sub}"
+    return None
+
+
+def _check_fields(obj, prefix: str) -> None:
+    """Every number of dataclass ``obj`` (and its sections) finite and within its :class:`Range`."""
+    ranges = _ranges(type(obj))
+    for name, typ in _field_types(type(obj)).items():
+        key, value = prefix + name, getattr(obj, name)
+        if dataclasses.is_dataclass(typ):
+            _check_fields(value, key + ".")
+        elif typ is int or typ is float:
+            rng = ranges.get(name)
+            rule = "an integer" if typ is int else "a finite number"
+            rule += f" {rng}" if rng is not None and str(rng) else ""
+            ok = isinstance(value, int) and not isinstance(value, bool) if typ is int else _is_number(value)
+            if not (ok and _finite(value) and (rng is None or value in rng)):
+                raise _bad(key, value, f"must be {rule}")
+        elif typing.get_origin(typ) is list and (where := _nonfinite_at(value)) is not None:
+            raise _bad(key, value, f"must hold finite numbers only (entry {where} is not)")
 
 
 # -- loading -----------------------------------------------------------------------------------
@@ -318,9 +437,24 @@ T = typing.TypeVar("T")
 RETIRED_KEYS = frozenset({"algorithm.eval_rollouts"})
 
 
+@functools.cache
 def _field_types(cls) -> dict[str, typing.Any]:
+    """{field: type} of dataclass ``cls``, ``Annotated[...]`` stripped to its type (cached: do not modify)."""
     hints = typing.get_type_hints(cls)
     return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+@functools.cache
+def _ranges(cls) -> dict[str, Range]:
+    """{field: its :class:`Range`} of the fields of dataclass ``cls`` that declare one."""
+    hints = typing.get_type_hints(cls, include_extras=True)
+    out = {}
+    for f in dataclasses.fields(cls):
+        if typing.get_origin(hints[f.name]) is Annotated:
+            for meta in hints[f.name].__metadata__:
+                if isinstance(meta, Range):
+                    out[f.name] = meta
+    return out
 
 
 def _unknown(key: str, where: str, known: list[str]) -> ConfigError:
@@ -359,7 +493,10 @@ def _coerce(value, typ, key: str):
                 pass
     elif typ is float:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return float(value)
+            try:
+                return float(value)
+            except OverflowError:  # an int beyond float's range
+                raise ConfigError(f"config key {key!r} = {_show(value)}: too large for a float") from None
         if isinstance(value, str):
             try:
                 return float(value)
@@ -374,26 +511,37 @@ def _coerce(value, typ, key: str):
         if isinstance(value, str):
             try:
                 value = tomllib.loads(f"v = {value}")["v"]
-            except tomllib.TOMLDecodeError:
-                raise ConfigError(f"config key {key!r}: cannot parse {value!r} as a list") from None
+            except (tomllib.TOMLDecodeError, RecursionError):
+                raise ConfigError(f"config key {key!r}: cannot parse {_show(value)} as a list") from None
         if isinstance(value, list):
             (inner,) = typing.get_args(typ)
             return [_coerce(v, inner, key) for v in value]
-    raise ConfigError(f"config key {key!r} expects {getattr(typ, '__name__', typ)}, got {value!r}")
+    raise ConfigError(f"config key {key!r} expects {_type_name(typ)}, got {_show(value)}")
 
 
 def from_dict(cls: type[T], data: dict, where: str = "") -> T:
     """Build dataclass ``cls`` from a nested dict, rejecting unknown keys and wrong types."""
     types = _field_types(cls)
+    if not isinstance(data, dict):
+        raise ConfigError(f"config {where.rstrip('.') or 'data'!r} must be a table, got {_show(data)}")
     kwargs = {}
     for key, value in data.items():
+        if not isinstance(key, str):
+            raise ConfigError(f"config key {where}{key!r} is not a name")
         if key not in types:
             raise _unknown(key, where, list(types))
         typ = types[key]
         if dataclasses.is_dataclass(typ):
             if not isinstance(value, dict):
-                raise ConfigError(f"config key {where}{key!r} must be a table")
+                raise ConfigError(
+                    f"config key {where}{key!r} is a section, got {_show(value)}: set its keys instead "
+                    f"([{where}{key}] in the config file, or --{where}{key}.KEY VALUE)"
+                )
             kwargs[key] = from_dict(typ, value, f"{where}{key}.")
+        elif isinstance(value, dict):
+            raise ConfigError(
+                f"config key {where + key!r} is a value ({_type_name(typ)}), not a section: got {_show(value)}"
+            )
         else:
             kwargs[key] = _coerce(value, typ, where + key)
     return cls(**kwargs)
@@ -420,7 +568,11 @@ def to_dict(cfg) -> dict:
 
 def resolve_path(path: str | Path) -> Path:
     """A path as given (absolute, or relative to the working directory), else relative to the project root."""
-    p = Path(path).expanduser()
+    p = Path(path)
+    try:
+        p = p.expanduser()
+    except RuntimeError:  # "~user/..." of no known user: left as written (and then not found)
+        pass
     if p.is_absolute() or p.exists():
         return p
     return PROJECT_ROOT / p
@@ -433,36 +585,71 @@ def _merge(base: dict, top: dict) -> dict:
     return out
 
 
-def load_toml(path: str | Path, _seen: tuple = ()) -> dict:
+def load_toml(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict:
     """A TOML config; a top-level ``base = "other.toml"`` (relative to this file) is loaded first and overridden."""
     p = resolve_path(path)
+    path = _printable(path)
     if not p.is_file():
         raise ConfigError(f"config file not found: {path}")
     try:
         with open(p, "rb") as f:
             data = tomllib.load(f)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
+        raise ConfigError(f"config file {path} is not valid TOML: {' '.join(str(exc).split())}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"config file {path} is not valid TOML: it is not UTF-8 text") from None
+    except OSError as exc:
+        raise ConfigError(f"config file {path} cannot be read: {exc.strerror or exc}") from None
     base = data.pop("base", None)
     if base is None:
         return data
-    if p in _seen:
-        raise ConfigError(f"config file {path}: its base configs form a cycle")
-    return _merge(load_toml(p.parent / base, _seen + (p,)), data)
+    if not isinstance(base, str) or not base.strip():
+        raise ConfigError(
+            f"config file {path}: base = {_show(base)} must be the path of another TOML file (a string, "
+            "relative to this file)"
+        )
+    try:
+        here = p.resolve()
+        target = (p.parent / Path(base).expanduser()).resolve()  # normalised: "../cfg/x.toml" cycles are found
+    except RuntimeError as exc:  # "~user" of no known user, a symlink loop
+        raise ConfigError(f"config file {path}: base = {_show(base)} cannot be resolved ({exc})") from None
+    chain = (*_seen, here)
+    if target in chain:
+        names = " -> ".join(c.name for c in (*chain[chain.index(target) :], target))
+        raise ConfigError(f"config file {path}: its base configs form a cycle ({_printable(names)})")
+    if not target.is_file():
+        raise ConfigError(f"config file {path}: its base = {base!r} is not a file (looked for {_printable(target)})")
+    return _merge(load_toml(target, chain), data)
+
+
+def _override_parts(item: str, dotted: str) -> list[str]:
+    """The key path of an override ``section.key``, checked: names, none empty."""
+    parts = dotted.lstrip("-").split(".")
+    if not all(part.strip() for part in parts):
+        raise ConfigError(f"override {_show(item)}: key {dotted!r} must look like section.key (no empty names)")
+    return parts
 
 
 def apply_overrides(data: dict, overrides: list[str]) -> dict:
     """Apply ``section.key=value`` (or ``section.key value`` pairs already joined) to a nested dict."""
     for item in overrides:
-        if "=" not in item:
-            raise ConfigError(f"override {item!r} must look like section.key=value")
+        if not isinstance(item, str) or "=" not in item:
+            raise ConfigError(f"override {_show(item)} must look like section.key=value")
         dotted, value = item.split("=", 1)
-        parts = dotted.lstrip("-").split(".")
+        parts = _override_parts(item, dotted)
         node = data
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
+        for i, part in enumerate(parts[:-1]):
+            if part not in node:
+                node[part] = {}
+            node = node[part]
             if not isinstance(node, dict):
-                raise ConfigError(f"override {dotted!r}: {part!r} is not a table")
+                where = ".".join(parts[: i + 1])
+                raise ConfigError(
+                    f"override {_show(item)}: {where!r} is not a section, so it has no key {parts[i + 1]!r}"
+                )
+        if isinstance(node.get(parts[-1]), dict):
+            key = ".".join(parts)
+            raise ConfigError(f"override {_show(item)}: {key!r} is a section; set its keys (--{key}.KEY VALUE)")
         node[parts[-1]] = value
     return data
 
@@ -473,14 +660,17 @@ def split_cli_overrides(argv: list[str]) -> tuple[list[str], list[str]]:
     i = 0
     while i < len(argv):
         arg = argv[i]
-        if arg.startswith("--") and "." in arg.split("=", 1)[0]:
+        dotted = arg.split("=", 1)[0]
+        if arg.startswith("--") and "." in dotted:
+            _override_parts(arg, dotted[2:])
             if "=" in arg:
                 overrides.append(arg[2:])
-            elif i + 1 < len(argv):
+            elif i + 1 < len(argv) and not argv[i + 1].startswith("--"):
                 overrides.append(f"{arg[2:]}={argv[i + 1]}")
                 i += 1
             else:
-                raise ConfigError(f"override {arg} has no value")
+                arg = _printable(arg)
+                raise ConfigError(f"override {arg} has no value (give {arg} VALUE or {arg}=VALUE)")
         else:
             rest.append(arg)
         i += 1
@@ -526,11 +716,12 @@ def _type_name(typ) -> str:
         return "{" + ",".join(map(str, typing.get_args(typ))) + "}"
     if origin is list:
         return f"list[{_type_name(typing.get_args(typ)[0])}]"
-    return typ.__name__
+    return getattr(typ, "__name__", str(typ))
 
 
 def _help_lines(cls, default, prefix: str) -> list[str]:
     heading, docs = _docstrings(cls)
+    ranges = _ranges(cls)
     lines = [f"[{prefix.rstrip('.')}] {heading}" if prefix else heading]
     sections = []
     for name, typ in _field_types(cls).items():
@@ -538,7 +729,8 @@ def _help_lines(cls, default, prefix: str) -> list[str]:
         if dataclasses.is_dataclass(typ):
             sections.append((typ, value, f"{prefix}{name}."))
         else:
-            lines.append(f"  --{prefix}{name} {_type_name(typ)} (default: {json.dumps(value)})")
+            rng = f" {ranges[name]}" if name in ranges else ""
+            lines.append(f"  --{prefix}{name} {_type_name(typ)}{rng} (default: {json.dumps(value)})")
             lines.append(f"      {docs.get(name, '')}")
     for section in sections:
         lines += ["", *_help_lines(*section)]
@@ -546,6 +738,7 @@ def _help_lines(cls, default, prefix: str) -> list[str]:
 
 
 def config_help(cls: type = WorldConfig) -> str:
-    """Every config key of ``cls`` as ``--section.key`` with its type, its default (as a TOML value) and its
-    docstring; top-level scalars first, then one group per section headed by the section's docstring."""
+    """Every config key of ``cls`` as ``--section.key`` with its type and range (``int >= 1``), its default (as
+    a TOML value) and its docstring; top-level scalars first, then one group per section headed by the section's
+    docstring."""
     return "\n".join(_help_lines(cls, cls(), ""))

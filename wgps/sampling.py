@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from wgps.controller import Controller
+from wgps.files import fault_point
 from wgps.samples import Samples
 from wgps.world import DQ
 
@@ -49,6 +50,7 @@ def sample(
         noise = rng.standard_normal((W, DQ))
         U[:, t] = controller.act(x, t, noise if noisy else None, image=images[:, t] if needs_image else None)
         x = world.step(U[:, t])
+        fault_point("sample")
     return Samples(
         X,
         U,

@@ -18,16 +18,15 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import io
 import json
 import os
 import pickle
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 from wgps.config import (
-    PROJECT_ROOT,
     DynamicsConfig,
     WorldConfig,
     config_help,
@@ -38,7 +37,7 @@ from wgps.config import (
 )
 from wgps.dynamics import KINDS
 from wgps.errors import WgpsError, cli_main
-from wgps.files import atomic_write
+from wgps.files import atomic_write, code_version, fault_point
 from wgps.policy.policy import save_policy
 
 DEFAULT_CONFIG = "configs/mdgps_cylinder.toml"
@@ -57,19 +56,6 @@ def _toml(d: dict, prefix: str = "") -> str:
         name = f"{prefix}{k}"
         out += f"\n[{name}]\n" + _toml(v, prefix=name + ".")
     return out
-
-
-def code_version() -> str:
-    try:
-        rev = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], cwd=PROJECT_ROOT, capture_output=True, text=True, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain"], cwd=PROJECT_ROOT, capture_output=True, text=True
-        ).stdout.strip()
-        return rev + ("-dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def code_segments(rows: list[dict], current: str) -> str:
@@ -125,23 +111,89 @@ def plot_metrics(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def prepare_run(out: Path, cfg_dict: dict, resume: bool) -> dict | None:
-    """Check the run folder; return the checkpoint to resume from (or None)."""
-    out.mkdir(parents=True, exist_ok=True)
-    snapshot = out / "config.json"
-    if snapshot.exists():
-        old = to_dict(from_snapshot(WorldConfig, json.loads(snapshot.read_text())))
+class RunFolder:
+    """A training run's folder: its config snapshot, its checkpoints (the last two) and the files
+    derived from them.
+
+    Each iteration's checkpoint is written first, atomically; ``metrics.csv`` and ``metrics.png``
+    are derived from it and rewritten afterwards (a failure there is a warning, never a lost
+    iteration). The config snapshot is written when the run starts; a folder whose run never
+    completed an iteration holds nothing to protect and takes any config.
+    """
+
+    def __init__(self, out: Path):
+        self.out = Path(out)
+        self.checkpoint = self.out / "checkpoint.pkl"
+        self.previous = self.out / "checkpoint.prev.pkl"
+
+    def start(self, cfg_dict: dict, resume: bool) -> dict | None:
+        """Check the folder for this config; the checkpoint to resume from (or None for a fresh start)."""
+        out = self.out
+        if out.exists() and not out.is_dir():
+            raise WgpsError(f"--out {out} is a file, not a folder: choose another --out")
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise WgpsError(f"cannot create the run folder {out}: {exc.strerror}") from None
+        if not os.access(out, os.W_OK):
+            raise WgpsError(f"the run folder {out} is not writable: choose another --out")
+        if not self.checkpoint.exists():
+            if resume:
+                raise WgpsError(f"nothing to resume in {out}: it holds no checkpoint.pkl (start without --resume)")
+            self._write_snapshot(cfg_dict)
+            return None
+        snapshot = out / "config.json"
+        try:
+            old = to_dict(from_snapshot(WorldConfig, json.loads(snapshot.read_text())))
+        except (OSError, ValueError, WgpsError):
+            old = None
         if old != cfg_dict:
             raise WgpsError(f"{out} holds a run of another config: use another --out, or the same config to --resume")
-        if not resume and (out / "checkpoint.pkl").exists():
+        if not resume:
             raise WgpsError(f"{out} already holds a run: pass --resume to continue it, or choose another --out")
-    (out / "config.json").write_text(json.dumps(cfg_dict, indent=1))
-    (out / "config.toml").write_text(_toml(cfg_dict))
-    ckpt = out / "checkpoint.pkl"
-    if resume and ckpt.exists():
-        with open(ckpt, "rb") as f:
-            return pickle.load(f)
-    return None
+        return self._read_checkpoint()
+
+    def _write_snapshot(self, cfg_dict: dict) -> None:
+        atomic_write(self.out / "config.json", json.dumps(cfg_dict, indent=1))
+        atomic_write(self.out / "config.toml", _toml(cfg_dict))
+
+    def _read_checkpoint(self) -> dict:
+        try:
+            with open(self.checkpoint, "rb") as f:
+                ckpt = pickle.load(f)
+            if not {"iteration", "rows", "algorithm"} <= set(ckpt):
+                raise ValueError("keys missing")
+            return ckpt
+        except Exception as exc:  # noqa: BLE001 -- a damaged file fails in many ways; all mean the same
+            way_out = "start afresh with another --out"
+            if self.previous.exists():
+                way_out = (
+                    f"the one before it is kept: `mv {self.previous} {self.checkpoint}` and --resume again "
+                    f"(it repeats the last iteration), or {way_out}"
+                )
+            raise WgpsError(f"{self.checkpoint} is damaged ({type(exc).__name__}); {way_out}") from None
+
+    def save(self, itr: int, rows: list[dict], algorithm_state: dict, code: str) -> None:
+        """The checkpoint of iteration ``itr`` (the previous one kept), then the files derived from it."""
+        data = pickle.dumps({"iteration": itr, "rows": rows, "algorithm": algorithm_state, "code": code})
+        atomic_write(self.checkpoint, data, previous=self.previous)
+        self.write_derived(rows)
+
+    def write_derived(self, rows: list[dict]) -> None:
+        """metrics.csv and metrics.png from the rows; a failure is a warning (the checkpoint holds the rows)."""
+        try:
+            buf = io.StringIO()
+            w = csv.DictWriter(buf, fieldnames=list(rows[-1]))
+            w.writeheader()
+            w.writerows(rows)
+            atomic_write(self.out / "metrics.csv", buf.getvalue())
+            fault_point("plot")
+            plot_metrics(rows, self.out / "metrics.png")
+        except Exception as exc:  # noqa: BLE001 -- derived files must never cost the iteration
+            print(
+                f"warning: could not write the metrics files in {self.out}: {type(exc).__name__}: {exc}",
+                file=sys.stderr,
+            )
 
 
 def make_algorithm(cfg: WorldConfig, progress: bool = True):
@@ -183,13 +235,15 @@ def run_training(
     from tqdm import tqdm
 
     cfg_dict = to_dict(cfg)
-    checkpoint = prepare_run(out, cfg_dict, resume)
+    folder = RunFolder(out)
+    checkpoint = folder.start(cfg_dict, resume)
     code = code_version()  # of this process: a resumed run may span several
     algo, setup_seconds = make_algorithm(cfg)
     rows, start = [], 0
     if checkpoint is not None:
         algo.load_state_dict(checkpoint["algorithm"])
         rows, start = checkpoint["rows"], checkpoint["iteration"] + 1
+        folder.write_derived(rows)  # a kill may have cut them short after the checkpoint
         print(f"resuming {out} after iteration {checkpoint['iteration']}")
     a = cfg.algorithm
     bar = tqdm(
@@ -198,15 +252,7 @@ def run_training(
     for itr in bar:
         stats = algo.iteration(itr)
         rows.append({**dataclasses.asdict(stats), "code": code})
-        with open(out / "metrics.csv", "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(rows[-1]))
-            w.writeheader()
-            w.writerows(rows)
-        plot_metrics(rows, out / "metrics.png")
-        atomic_write(
-            out / "checkpoint.pkl",
-            pickle.dumps({"iteration": itr, "rows": rows, "algorithm": algo.state_dict(), "code": code}),
-        )
+        folder.save(itr, rows, algo.state_dict(), code)
         bar.set_postfix(
             cost=f"{stats.mean_cost:.1f}",
             dist=f"{100 * stats.final_eef_distance_m:.2f}cm",

@@ -30,10 +30,12 @@ from wgps.scene.robot import (
     build_right_arm_urdf,
     find_package_urdf,
 )
-from wgps.scene.stage import OBJECT_PRIM, TaskScene, load_task
+from wgps.scene.stage import OBJECT_PRIM, SceneError, TaskScene, load_task
 from wgps.transforms import matrix_from_quat, quat_from_matrix, to_wp_transform
 
 DQ = 7  # arm joints
+#: A missed grasp whose object moved more than this on the table [m] was pushed away.
+PUSHED_AWAY = 0.02
 DX = 32  # state dimension
 N_POINTS = 3
 
@@ -93,6 +95,18 @@ class GraspOutcome:
     """[W] distance from the object's centre to the grasp centre at the end [m]."""
     slip: np.ndarray
     """[W] displacement of the object in the gripper frame from closed to the end [m]."""
+    reach_xy: np.ndarray
+    """[W] horizontal distance of the grasp centre from the true object's planned grasp at the episode's end [m]."""
+    reach_z: np.ndarray
+    """[W] height of the grasp centre above the true object's planned grasp at the episode's end [m]."""
+    pushed: np.ndarray
+    """[W] how far the object moved on the table during the episode, before the fingers closed [m]."""
+    closed_offset: np.ndarray
+    """[W] distance from the object's centre to the grasp centre once the fingers closed [m]."""
+    reason: np.ndarray
+    """[W] str: "held", or why not: "missed" (not between the fingers when they closed), "pushed away"
+    (likewise, after the episode moved it), "slipped" (between the fingers, but not lifted clear of
+    the table) or "dropped on return" (between the fingers when closed, out of them at the end)."""
 
 
 def random_conditions(n: int, spread: float, rng: np.random.Generator) -> np.ndarray:
@@ -135,6 +149,7 @@ class World:
         if self.device is None:
             raise WgpsError(f"Warp device {cfg.sim.device!r} is not available on this machine")
         self.task = task or load_task(cfg.scene)
+        _check_resolution(self.task, cfg)
         self.gripper = GripperGeometry(pad_tilt=math.radians(cfg.gripper.pad_tilt_deg))
         self.dt = 1.0 / cfg.sim.control_hz
 
@@ -319,17 +334,20 @@ class World:
         q = self.model.joint_q.numpy()
         q[self.arm_coords] = self.initial_q
         q[self.finger_coords] = self.gripper.stroke
-        self.grasps = []
+        self.grasps, self.true_grasps = [], []
         targets = np.zeros((W, N_POINTS, 3))
         for w in range(W):
             pose = self.object_pose(conditions[w])
             q[self.object_coords[w] : self.object_coords[w] + 3] = pose[:3, 3]
             q[self.object_coords[w] + 3 : self.object_coords[w] + 7] = quat_from_matrix(pose[:3, :3])
-            believed = pose.copy()
-            if object_pose_error is not None:
+            true = plan_grasp(self.task.object_mesh, pose, self.task.table_top_z, self.gripper)
+            g = true
+            if object_pose_error is not None and np.any(object_pose_error[w] != 0):
+                believed = pose.copy()
                 believed[:3, 3] += object_pose_error[w]
-            g = plan_grasp(self.task.object_mesh, believed, self.task.table_top_z, self.gripper)
+                g = plan_grasp(self.task.object_mesh, believed, self.task.table_top_z, self.gripper)
             self.grasps.append(g)
+            self.true_grasps.append(true)
             targets[w] = self.points_at(g.tool_pose[None])[0]
         self.target_points = targets
         self._targets.assign(targets.astype(np.float32))
@@ -343,6 +361,7 @@ class World:
         self._episode_gains()
         self._set_targets(None, self.gripper.stroke)
         self.t = 0
+        self._object_start = self.object_poses()[:, :3]
         return self.state()
 
     def simulate(self, substeps: int, collide_every: int = 1):
@@ -515,6 +534,8 @@ class World:
         """Close the gripper, return the arm to its initial configuration, and judge each world."""
         cfg, g = self.cfg.grasp, self.cfg.gripper
         subs = self.cfg.sim.grasp_substeps
+        reach = self.hand_poses()[:, :3, 3] - np.stack([t.tool_pose[:3, 3] for t in self.true_grasps])
+        pushed = np.linalg.norm((self.object_poses()[:, :3] - self._object_start)[:, :2], axis=1)
         q_now, _ = self.joint_state()
         self._set_gains(cfg.arm_kp, cfg.arm_kd, 0.0, g.finger_kd)
         self.model.shape_material_kf.fill_(self.cfg.sim.contact_kf)
@@ -537,8 +558,29 @@ class World:
         offset = np.linalg.norm(held_1, axis=1)
         slip = np.linalg.norm(held_1 - held_0, axis=1)
         success = (lift > cfg.min_lift) & (offset < cfg.max_offset)
+        closed_offset = np.linalg.norm(held_0, axis=1)
+        in_hand = closed_offset < cfg.max_offset
+        reason = np.where(
+            success,
+            "held",
+            np.where(
+                in_hand,
+                np.where(offset < cfg.max_offset, "slipped", "dropped on return"),
+                np.where(pushed > PUSHED_AWAY, "pushed away", "missed"),
+            ),
+        )
         self._episode_gains()
-        return GraspOutcome(success=success, lift=lift, offset=offset, slip=slip)
+        return GraspOutcome(
+            success=success,
+            lift=lift,
+            offset=offset,
+            slip=slip,
+            reach_xy=np.linalg.norm(reach[:, :2], axis=1),
+            reach_z=reach[:, 2],
+            pushed=pushed,
+            closed_offset=closed_offset,
+            reason=reason.astype(object),
+        )
 
     def _object_in_tool(self) -> np.ndarray:
         """[W, 3] object centre in the tool frame [m]."""
@@ -583,6 +625,18 @@ class World:
         sensor.update(self.state_0, transforms, rays, color_image=image)
         rgba = image.numpy().view(np.uint8).reshape(self.num_worlds, cc.height, cc.width, 4)
         return np.ascontiguousarray(rgba[..., :3])
+
+
+def _check_resolution(task: TaskScene, cfg: WorldConfig) -> None:
+    """The images are rendered at ``cfg.camera``'s size: a stage camera declaring another is an error."""
+    cam, cc = task.camera, cfg.camera
+    if cam.width is None or (cam.width, cam.height) == (cc.width, cc.height):
+        return
+    raise SceneError(
+        f"{task.path}: camera {cam.prim_path} declares wgps:resolution {cam.width}x{cam.height} but the config "
+        f"renders {cc.width}x{cc.height} (camera.width x camera.height); run with --camera.width {cam.width} "
+        f"--camera.height {cam.height}, or change the stage's wgps:resolution to ({cc.width}, {cc.height})"
+    )
 
 
 def _device_available(name: str) -> bool:

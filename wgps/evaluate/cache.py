@@ -16,7 +16,7 @@ import numpy as np
 
 from wgps.config import WorldConfig, to_dict
 from wgps.evaluate.trials import run_trials
-from wgps.files import atomic_write
+from wgps.files import atomic_write, code_version
 
 #: Suffix of a variant's name whose image is blanked (part of the cell key).
 BLANKED = "(image blanked)"
@@ -35,14 +35,16 @@ class CellCache:
             except (OSError, ValueError):
                 self.cells = {}  # a damaged cache only costs a re-measurement
 
-    def get(self, key: str) -> list[bool] | None:
+    def get(self, key: str) -> list[dict] | None:
+        """The cell's trials (see :meth:`TrialResult.per_trial`), or None if it was never measured."""
         cell = self.cells.get(key)
-        self.reused += cell is not None
-        return None if cell is None else [bool(v) for v in cell["success"]]
+        trials = None if cell is None else cell.get("trials")
+        self.reused += trials is not None
+        return trials
 
-    def put(self, key: str, description: dict, success: np.ndarray) -> None:
+    def put(self, key: str, description: dict, trials: list[dict]) -> None:
         self.measured += 1
-        self.cells[key] = {**description, "success": [bool(v) for v in success]}
+        self.cells[key] = {**description, "trials": trials}
         atomic_write(self.path, json.dumps(self.cells, indent=1))
 
 
@@ -74,25 +76,26 @@ class ObjectTrials:
     def __init__(self, cfg: WorldConfig, conditions: np.ndarray, cache: CellCache, trial_settings: dict, rng):
         self.cfg, self.conditions, self.cache, self.rng = cfg, conditions, cache, rng
         self.trial_settings = trial_settings
-        self.key = (_world_digest(cfg), _object_digest(cfg.scene.object), trial_settings)
+        # The code is part of the key: a changed world, planner or judgement must not reuse old cells.
+        self.key = (_world_digest(cfg), _object_digest(cfg.scene.object), trial_settings, code_version())
         self.world = None
 
     def measure(
         self, name: str, digest: str, controller, offset: float | None, pose_error=None, recorder_path=None
-    ) -> np.ndarray:
-        """[W] grasp success of one variant (``digest`` names what it is) at one pose error."""
+    ) -> list[dict]:
+        """The trials (:meth:`TrialResult.per_trial`) of one variant (``digest`` names what it is) at one pose error."""
         from wgps.world import World
 
         key = _digest(self.key, digest, name.endswith(BLANKED), offset)
         hit = None if recorder_path is not None else self.cache.get(key)
         if hit is not None:
-            return np.array(hit)
+            return hit
         if self.world is None:
             self.world = World(self.cfg, num_worlds=len(self.conditions))
-        success = run_trials(
+        trials = run_trials(
             self.world, controller, self.conditions, self.rng, pose_error=pose_error, recording=recorder_path
-        ).success
+        ).per_trial()
         self.cache.put(
-            key, {"variant": name, "object": self.cfg.scene.object, "offset_m": offset, **self.trial_settings}, success
+            key, {"variant": name, "object": self.cfg.scene.object, "offset_m": offset, **self.trial_settings}, trials
         )
-        return success
+        return trials

@@ -26,6 +26,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -36,12 +38,39 @@ from wgps.config import WorldConfig, apply_overrides, from_dict, split_cli_overr
 from wgps.errors import WgpsError, cli_main
 from wgps.evaluate.baselines import PLANNER, BlankedImage, OpenLoopPlanner
 from wgps.evaluate.cache import BLANKED, CellCache, ObjectTrials, file_digest
-from wgps.evaluate.reports import write_robustness, write_success_table
+from wgps.evaluate.reports import write_diagnostics, write_robustness, write_success_table
 from wgps.policy.policy import load_policy, policy_file
 
 
 def _label(run: Path) -> str:
     return run.name if run.is_dir() else run.stem
+
+
+def _offsets(text: str) -> list[float]:
+    """The ``--pose-error`` list: finite distances >= 0 [m]."""
+    out = []
+    for item in text.split(","):
+        try:
+            v = float(item)
+        except ValueError:
+            v = math.nan
+        if not (math.isfinite(v) and v >= 0):
+            raise WgpsError(
+                f"--pose-error {text!r}: {item.strip()!r} is not a finite distance >= 0 [m] (e.g. 0,0.01,0.03)"
+            )
+        out.append(v)
+    return out
+
+
+def _writable_folder(path: Path, flag: str) -> None:
+    if path.exists() and not path.is_dir():
+        raise WgpsError(f"{flag} {path} is a file, not a folder: choose another {flag}")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise WgpsError(f"cannot create {flag} {path}: {exc.strerror}") from None
+    if not os.access(path, os.W_OK):
+        raise WgpsError(f"{flag} {path} is not writable: choose another {flag}")
 
 
 def _pose_errors(trials: int, offset: float, rng: np.random.Generator) -> np.ndarray:
@@ -74,9 +103,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fresh", action="store_true", help="measure every cell again instead of reusing <out>/cells.json")
     args = p.parse_args(argv)
     if args.trials < 1:
-        raise WgpsError("--trials must be >= 1")
+        raise WgpsError(f"--trials {args.trials}: must be >= 1")
+    if not (math.isfinite(args.spread) and args.spread >= 0):
+        raise WgpsError(f"--spread {args.spread}: must be a finite distance >= 0 [m]")
     objects = [o.strip() for o in args.objects.split(",") if o.strip()]
-    offsets = [float(v) for v in args.pose_error.split(",")] if args.pose_error else []
+    if not objects:
+        raise WgpsError("--objects names no object: give catalogue names or mesh paths, comma-separated")
+    offsets = _offsets(args.pose_error) if args.pose_error else []
+    _writable_folder(args.out, "--out")
+    if args.record:
+        _writable_folder(args.record, "--record")
     policies = [(_label(r), *load_policy(r)) for r in args.policy]
     base_cfg = policies[0][2]
     if overrides:
@@ -93,7 +129,6 @@ def main(argv: list[str] | None = None) -> int:
         resolve_object(obj, base_cfg.scene.object_scale, base_cfg.scene.object_mass)
 
     torch.set_num_threads(2)
-    args.out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(args.seed)
     conditions = random_conditions(args.trials, args.spread, rng)
     # (name, controller, digest of what it is): the digest keys the cache
@@ -113,14 +148,15 @@ def main(argv: list[str] | None = None) -> int:
             for name, pol, digest in variants:
                 rec = recording_path(args.record, name, obj) if args.record else None
                 try:
-                    success = trials.measure(name, digest, pol, None, recorder_path=rec)
+                    per_trial = trials.measure(name, digest, pol, None, recorder_path=rec)
                     rows.append(
                         {
                             "policy": name,
                             "object": obj,
-                            "successes": int(success.sum()),
+                            "successes": sum(t["success"] for t in per_trial),
                             "trials": args.trials,
                             "note": "",
+                            "per_trial": per_trial,
                         }
                     )
                 except GraspError:
@@ -147,9 +183,15 @@ def main(argv: list[str] | None = None) -> int:
                         [(name, pol)] if name == PLANNER else [(name, pol), (f"{name} {BLANKED}", BlankedImage(pol))]
                     )
                     for label, ctrl in pairs:
-                        s = trials.measure(label, digest, ctrl, offset, err)
+                        per_trial = trials.measure(label, digest, ctrl, offset, err)
                         robust.append(
-                            {"variant": label, "offset_m": offset, "successes": int(s.sum()), "trials": args.trials}
+                            {
+                                "variant": label,
+                                "offset_m": offset,
+                                "successes": sum(t["success"] for t in per_trial),
+                                "trials": args.trials,
+                                "per_trial": per_trial,
+                            }
                         )
                         bar.update(1)
     bar.close()
@@ -157,6 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     print(table)
     if robust:
         print(f"\nrobustness on {objects[0]}:\n" + write_robustness(robust, args.out))
+    print("\nwhy trials failed (per cell):\n" + write_diagnostics(rows, robust, args.out))
     meta = {
         "policies": [str(r) for r in args.policy],
         "objects": objects,
@@ -170,6 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"wrote {args.out}/success.md, .csv, .png"
         + (", robustness.*" if robust else "")
+        + ", diagnostics.md, trials.csv"
         + f" in {meta['seconds']:.0f} s"
         f" ({cache.measured} results measured, {cache.reused} reused from {cache.path})"
     )

@@ -134,3 +134,47 @@ def write_robustness(rows: list[dict], out: Path) -> str:
         "Grasp success against the error of the given object pose (successes/trials)\n\n" + table + "\n"
     )
     return table
+
+
+#: Failure reasons in the order the tables list them (see :class:`wgps.world.GraspOutcome`).
+REASONS = ("held", "missed", "pushed away", "slipped", "dropped on return")
+#: Per-trial diagnostics averaged in the tables: (key, column title).
+DIAGNOSTICS = (
+    ("final_eef_cm", "final eef error [cm]"),
+    ("reach_xy_cm", "xy off grasp [cm]"),
+    ("reach_z_cm", "z above grasp [cm]"),
+    ("lift_cm", "lift [cm]"),
+)
+
+
+def write_diagnostics(rows: list[dict], robust: list[dict], out: Path) -> str:
+    """trials.csv (every trial of every cell) and diagnostics.md (per cell: the failure reasons and the
+    mean diagnostics) from the success and robustness rows' ``per_trial`` lists; returns the table."""
+    cells = [(r["policy"], r["object"], None, r.get("per_trial") or []) for r in rows]
+    cells += [(r["variant"], "", r["offset_m"], r["per_trial"]) for r in robust]
+    keys = ["success", "reason"] + [k for k, _ in DIAGNOSTICS] + ["pushed_cm", "slip_mm"]
+    with open(out / "trials.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["variant", "object", "pose_error_m", "trial", *keys])
+        for variant, obj, offset, trials in cells:
+            for i, t in enumerate(trials):
+                w.writerow([variant, obj, "" if offset is None else offset, i, *(t[k] for k in keys)])
+    head = ["variant", "object", "pose error", *REASONS, *(title for _, title in DIAGNOSTICS)]
+    lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
+    for variant, obj, offset, trials in cells:
+        if not trials:
+            continue
+        counts = [sum(t["reason"] == reason for t in trials) for reason in REASONS]
+        means = [f"{np.mean([t[k] for t in trials]):.1f}" for k, _ in DIAGNOSTICS]
+        where = "" if offset is None else f"{100 * offset:.0f} cm"
+        lines.append(
+            f"| {variant} | {obj or '(robustness)'} | {where} | " + " | ".join(map(str, counts + means)) + " |"
+        )
+    table = "\n".join(lines)
+    (out / "diagnostics.md").write_text(
+        "Why trials failed, per cell (counts of each outcome), and the mean final eef error, offset of the grasp\n"
+        "centre from the true object's grasp at the episode's end and object lift. Every trial: trials.csv.\n\n"
+        + table
+        + "\n"
+    )
+    return table

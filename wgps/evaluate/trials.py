@@ -36,6 +36,24 @@ class TrialResult:
         """[W] bool grasp success."""
         return self.outcome.success
 
+    def per_trial(self) -> list[dict]:
+        """Each trial's outcome and what explains it: the failure reason, the final eef error, the
+        grasp centre's offset from the (true) grasp at the episode's end, the object's final lift."""
+        o, eef = self.outcome, final_eef_distance(self.samples.x)
+        return [
+            {
+                "success": bool(o.success[w]),
+                "reason": str(o.reason[w]),
+                "final_eef_cm": round(100 * float(eef[w]), 3),
+                "reach_xy_cm": round(100 * float(o.reach_xy[w]), 3),
+                "reach_z_cm": round(100 * float(o.reach_z[w]), 3),
+                "pushed_cm": round(100 * float(o.pushed[w]), 3),
+                "lift_cm": round(100 * float(o.lift[w]), 3),
+                "slip_mm": round(1000 * float(o.slip[w]), 2),
+            }
+            for w in range(len(o.success))
+        ]
+
     def summary(self) -> dict:
         """Grasp success rate, mean final eef distance [m] and the number of rollouts."""
         return {

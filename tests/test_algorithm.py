@@ -1,0 +1,99 @@
+"""The per-condition pieces of the algorithm loop: the step adjustment and what the C-step is given."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from conftest import linear_problem
+
+from wgps.algorithm import adjusted_step_mult, condition_info
+from wgps.controller import LinearGaussianController
+from wgps.cost import CostConfig, GraspCost
+from wgps.dynamics.base import LinearDynamics
+from wgps.samples import Samples
+from wgps.trajopt import TrajOptConfig, estimate_cost, update
+
+T, dX, dU = 8, 4, 2
+
+
+@pytest.fixture(scope="module")
+def step():
+    """(old reference, this iteration's reference improving on it, TrajInfo, predicted improvement)."""
+    _, _, _, _, info = linear_problem(T, dX, dU, seed=1)
+    rng = np.random.default_rng(2)
+    old = LinearGaussianController(
+        0.1 * rng.normal(size=(T, dU, dX)), rng.normal(size=(T, dU)), np.tile(np.eye(dU), (T, 1, 1))
+    )
+    new = update(info, old, 1.0, TrajOptConfig(kl_step=0.05))[0]
+    improvement = estimate_cost(old, info) - estimate_cost(new, info)
+    assert improvement > 1.0  # measured: 27
+    return old, new, info, improvement
+
+
+def test_first_iteration_keeps_the_step_multiplier(step):
+    _, new, info, _ = step
+    for mult in (0.37, 1.0, 4.0):
+        assert adjusted_step_mult(None, new, info, -10.0, mult, TrajOptConfig()) == mult
+
+
+def test_step_grows_when_the_new_samples_confirm_the_prediction(step):
+    old, new, info, _ = step
+    # Same model and grasp cost as last iteration: the actual improvement is the predicted one.
+    assert adjusted_step_mult((old, info, 1.0), new, info, 1.0, 1.0, TrajOptConfig()) == pytest.approx(5.0)
+    assert adjusted_step_mult((old, info, 1.0), new, info, 1.0, 3.0, TrajOptConfig()) == pytest.approx(10.0)  # max
+
+
+def test_step_shrinks_when_the_grasp_cost_eats_the_improvement(step):
+    old, new, info, gain = step
+    # The grasp term of this iteration's samples is worse by the whole predicted gain: no improvement.
+    assert adjusted_step_mult((old, info, -10.0), new, info, -10.0 + gain, 1.0, TrajOptConfig()) == pytest.approx(0.5)
+    # ... by half of it: the step is kept.
+    half = adjusted_step_mult((old, info, -10.0), new, info, -10.0 + gain / 2, 1.0, TrajOptConfig())
+    assert half == pytest.approx(1.0)
+
+
+def test_actual_improvement_is_measured_on_the_new_model(step):
+    old, new, info, gain = step
+    # The new samples' model charges every step gain / T more: the predicted gain does not come.
+    worse = dataclasses.replace(info, cc=info.cc + gain / T)
+    assert adjusted_step_mult((old, info, 0.0), new, worse, 0.0, 2.0, TrajOptConfig()) == pytest.approx(1.0)
+    # Had last iteration's model been the same as this one's, the prediction would have come true (x5).
+    assert adjusted_step_mult((old, worse, 0.0), new, worse, 0.0, 2.0, TrajOptConfig()) == pytest.approx(10.0)
+
+
+class _FixedDynamics:
+    """A dynamics model whose fit returns a fixed LinearDynamics and remembers what it was given."""
+
+    shared = True
+
+    def __init__(self, dyn):
+        self.dyn, self.seen = dyn, []
+
+    def fit(self, samples):
+        self.seen.append(samples)
+        return self.dyn
+
+
+def test_condition_info_charges_a_failed_grasp_and_keeps_the_initial_state():
+    rng = np.random.default_rng(0)
+    N, steps = 3, 5
+    x = np.repeat(rng.normal(0.0, 0.05, size=(1, steps, 32)), N, axis=0)
+    x[2] += rng.normal(0.0, 0.01, size=(steps, 32))
+    u = np.repeat(rng.normal(size=(1, steps, 7)), N, axis=0)
+    S = Samples(x, u, grasp_success=np.array([True, False, False]))
+    dyn = LinearDynamics(np.zeros((steps, 32, 39)), np.zeros((steps, 32)), np.tile(np.eye(32), (steps, 1, 1)))
+    model = _FixedDynamics(dyn)
+    cost = GraspCost(CostConfig())
+    info, per_sample, grasp = condition_info(S, model, cost, initial_state_var=1e-4)
+    assert model.seen == [S] and info.dynamics is dyn
+    # Samples 0 and 1 moved alike: only the grasp term tells them apart, and the held grasp is cheaper.
+    held, missed = cost.grasp_term(np.array([True, False]))
+    assert held < missed
+    assert per_sample[0] - per_sample[1] == pytest.approx(held - missed)
+    assert per_sample[1] == pytest.approx(cost.eval(x[1:2], u[1:2]).l.sum() + missed)
+    assert grasp == pytest.approx((held + 2 * missed) / 3)
+    # The initial state: the samples' mean and spread, floored by initial_state_var.
+    assert np.allclose(info.x0mu, x[:, 0].mean(axis=0))
+    assert np.allclose(info.x0sigma, np.cov(x[:, 0].T, bias=True) + 1e-4 * np.eye(32))

@@ -1,0 +1,148 @@
+"""The generated test parts in scenes/parts (tools/make_parts.py) and the demo on them.
+
+Fast tests read the checked-in sets and regenerate them in a temporary folder (a few seconds); the
+demo test builds two Worlds and is marked ``slow``.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from pxr import Usd, UsdGeom, UsdPhysics
+
+from wgps.config import PROJECT_ROOT, SceneConfig
+from wgps.scene import parts
+from wgps.scene.objects import resolve_object
+from wgps.scene.stage import load_task
+
+SETS = {f"parts-{s}": PROJECT_ROOT / "scenes" / "parts" / s for s in ("dev", "test")}
+
+
+def manifest_entries() -> list[tuple[str, dict]]:
+    out = []
+    for set_name, folder in SETS.items():
+        manifest = folder / parts.MANIFEST
+        if manifest.is_file():
+            out += [(set_name, e) for e in json.loads(manifest.read_text())["parts"]]
+    return out
+
+
+ENTRIES = manifest_entries()
+
+
+def make_parts_tool():
+    spec = importlib.util.spec_from_file_location("make_parts", PROJECT_ROOT / "tools" / "make_parts.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def usd_mesh(path: Path) -> tuple[trimesh.Trimesh, float]:
+    stage = Usd.Stage.Open(str(path))
+    geom = UsdGeom.Mesh(stage.GetPrimAtPath("/Object/geom"))
+    points = np.array(geom.GetPointsAttr().Get(), dtype=np.float64)
+    faces = np.array(geom.GetFaceVertexIndicesAttr().Get(), dtype=np.int64).reshape(-1, 3)
+    mass = UsdPhysics.MassAPI(stage.GetDefaultPrim()).GetMassAttr().Get()
+    return trimesh.Trimesh(points, faces, process=False), float(mass)
+
+
+def test_sets_are_listed_and_complete():
+    assert parts.part_sets() == ["parts-dev", "parts-test"]
+    paths = parts.part_set("parts-test")
+    assert len(paths) == 2 * len(parts.FAMILIES)
+    assert all(p.suffix == ".usda" and p.is_file() and p.with_suffix(".stl").is_file() for p in paths)
+    assert {parts.part_info(p)["family"] for p in paths} == set(parts.FAMILIES)
+    dev = {p.stem for p in parts.part_set("parts-dev")}
+    assert not dev & {p.stem for p in paths}, "the two sets must not share file names"
+    expanded = parts.expand_objects(["cylinder", "parts-test", "a/b.stl"])
+    assert expanded[0] == "cylinder" and expanded[-1] == "a/b.stl" and len(expanded) == len(paths) + 2
+    with pytest.raises(parts.PartError, match="unknown part set 'parts-nope'.*parts-dev, parts-test"):
+        parts.part_set("parts-nope")
+
+
+def test_tool_is_deterministic_and_the_sets_are_up_to_date(tmp_path, capsys):
+    """Regenerating both sets reproduces the checked-in files byte for byte; another seed gives other parts."""
+    tool = make_parts_tool()
+    assert tool.main(["--out", str(tmp_path)]) == 0
+    for folder in SETS.values():
+        made = tmp_path / folder.name
+        names = sorted(p.name for p in folder.iterdir())
+        assert names == sorted(p.name for p in made.iterdir())
+        for name in names:
+            assert (folder / name).read_bytes() == (made / name).read_bytes(), f"{folder.name}/{name} differs"
+        assert sum(p.stat().st_size for p in folder.iterdir()) < 400_000, "keep a set small enough to commit"
+    assert tool.main(["--set", "dev", "--seed", "5", "--count", "1", "--out", str(tmp_path / "other")]) == 0
+    other = json.loads((tmp_path / "other" / "dev" / parts.MANIFEST).read_text())["parts"]
+    dev = json.loads((SETS["parts-dev"] / parts.MANIFEST).read_text())["parts"]
+    assert len(other) == len(parts.FAMILIES)
+    assert [e["size"] for e in other] != [e["size"] for e in dev[::2]]
+    again = parts.make_part("gear", 1234, 0)
+    same = parts.make_part("gear", 1234, 0)
+    assert np.array_equal(again.mesh.vertices, same.mesh.vertices) and again.mass == same.mass
+
+
+@pytest.mark.parametrize(("set_name", "entry"), ENTRIES, ids=[e["name"] for _, e in ENTRIES])
+def test_part_is_plausible_and_loads(set_name, entry):
+    assert len(ENTRIES) == 4 * len(parts.FAMILIES), "run python tools/make_parts.py"
+    usd = SETS[set_name] / f"{entry['name']}.usda"
+    stl = usd.with_suffix(".stl")
+    mesh = trimesh.load_mesh(stl)  # processed: the STL's per-face vertices welded
+    assert mesh.is_watertight and mesh.is_volume
+    geom, usd_mass = usd_mesh(usd)
+    assert geom.is_watertight, "the USD mesh must be closed without welding"
+    assert np.allclose(geom.bounds, mesh.bounds, atol=1e-6)
+
+    ext = mesh.extents
+    assert np.allclose(ext, entry["size"], atol=2e-5)
+    assert parts.ACROSS_RANGE[0] <= max(ext[:2]) <= parts.ACROSS_RANGE[1]
+    assert parts.HEIGHT_RANGE[0] <= ext[2] <= parts.HEIGHT_RANGE[1]
+    assert ext.min() >= parts.MIN_SIDE
+    # The frame is the bottom centre of the bounding box.
+    lo, hi = mesh.bounds
+    assert np.allclose([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]], 0.0, atol=1e-6)
+
+    assert parts.MASS_RANGE[0] <= entry["mass"] <= parts.MASS_RANGE[1]
+    assert parts.DENSITY_RANGE[0] <= entry["density"] <= parts.DENSITY_RANGE[1]
+    assert entry["mass"] == pytest.approx(entry["density"] * mesh.volume, rel=1e-3)
+    assert usd_mass == pytest.approx(entry["mass"], rel=1e-6)
+
+    # Resting pose: the centre of mass (of the solid, and of the convex hull the simulator collides
+    # and weighs) projects inside the support polygon.
+    assert parts.support_margin(mesh) > 0.0
+    assert parts.support_margin(mesh.convex_hull) > 0.0
+
+    assert resolve_object(str(usd)) == (usd.stem, str(usd.resolve()))
+    assert resolve_object(str(stl), 1.0, entry["mass"])[0] == stl.stem
+    task = load_task(dataclasses.replace(SceneConfig(), object=str(usd)))  # every loader check of the object
+    assert task.object_mass == pytest.approx(entry["mass"], rel=1e-6)
+
+
+@pytest.mark.slow
+def test_demo_tabulates_graspable_and_ungraspable_parts(tmp_path):
+    """One small generated part and a 30 cm crate: a row each, the crate with its reason, no abort."""
+    from wgps.demo import main
+
+    crate = tmp_path / "crate 30cm.stl"
+    trimesh.creation.box((0.3, 0.3, 0.2)).export(crate)
+    part = next(p for p in parts.part_set("parts-test") if p.stem == "test_nut_1")
+    out = tmp_path / "demo"
+    # One condition (one world per object) keeps the test short.
+    argv = ["--objects", f"{part},{crate}", "--out", str(out), "--no-record", "--scene.conditions", "[[0,0,0]]"]
+    assert main(argv) in (0, 1)
+    with open(out / "grasps.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["object"] for r in rows] == ["test_nut_1", "crate 30cm"]
+    nut, box = rows
+    assert nut["family"] == "nut" and nut["size_mm"] and int(nut["trials"]) == 1 and not nut["note"]
+    assert box["family"] == "" and int(box["trials"]) == 0
+    assert box["note"].startswith("cannot grasp: object is too large for the gripper")
+    table = (out / "grasps.md").read_text()
+    assert "| test_nut_1 | nut |" in table and "too large for the gripper" in table
+    assert (out / "view_test_nut_1.png").is_file() and not (out / "view_crate_30cm.png").exists()

@@ -1,0 +1,540 @@
+"""Procedurally generated test parts: what users' parts look like, in families, from a seed.
+
+``python tools/make_parts.py`` writes two sets into ``scenes/parts/`` (``dev/`` and ``test/``, each
+with a ``manifest.json``); :func:`part_set` lists a set's USD files by name ("parts-dev",
+"parts-test"), so ``python -m wgps.demo --objects parts-test`` runs every part of it.
+
+Families (lengths in mm; every part is drawn from its own seed, see :func:`make_part`):
+
+* ``nut``: hex prism with a bore; across flats 12-60, height 0.5-0.9 x across flats, bore
+  0.45-0.6 x across flats.
+* ``washer``: thin annulus; outer diameter 25-100, bore 0.3-0.55 x outer, thickness 5-8 (5 mm is
+  the loader's minimum thickness, :data:`wgps.scene.objects.OBJECT_SIZE_RANGE`).
+* ``flange``: disc + hub + bore, 0, 3, 4 or 6 bolt holes; disc diameter 30-100, disc thickness
+  5-12, hub 0.35-0.6 x disc diameter and 0.8-2.5 x disc thickness tall, bore 0.4-0.7 x hub.
+* ``bolt``: even indices a hex bolt (shank diameter 5-16, shank length 20-90, head 1.6 x shank
+  across flats, 0.65 x shank tall), odd indices a plain pin (diameter 5-20, length 20-100); lying
+  or standing as their stable pose gives.
+* ``gear``: spur gear with trapezoidal teeth; 10-24 teeth, tip diameter 25-100, face width 6-25,
+  tooth depth 2.25 modules, bore 0.15-0.3 x tip diameter.
+* ``bracket``: L-shaped plate with a hole in each leg long enough; legs 25-90 and 15-60, width
+  12-50, plate thickness 3-6.
+* ``blob``: organic; even indices a perturbed icosphere (radial noise smoothed over the mesh's
+  neighbours, 0.1-0.3 of the radius), semi-axes 10-45 x 0.5-1 x 0.4-1; odd indices a union of 2-4
+  spheres of radius 8-25, each overlapping the previous one.
+
+Sizes and masses. A part's parameters are drawn uniformly in its family's ranges; it is then put in
+its most stable resting pose (:func:`rest`) and kept only if it is 10-100 mm across (the larger
+horizontal side), 5-100 mm tall, every side >= 5 mm, and its volume V lets a material density in
+1,000-8,000 kg/m^3 give a mass in 20-300 g, i.e. 2.5 cm^3 <= V <= 300 cm^3; otherwise the part is
+drawn again from the same generator (so small nuts and thin pins are rarer than the nominal ranges
+suggest: they are too light even in steel). The density is then drawn uniformly in
+[max(1000, 0.02 / V), min(8000, 0.3 / V)], rounded to 1 kg/m^3, and the mass is density x V: no
+mass is clipped, size and density are chosen so that the mass falls in range by construction.
+
+Files: ``<name>.stl`` (binary, metres, resting pose) and ``<name>.usda`` in the object-file
+convention of ``tools/make_objects.py`` (written by :func:`write_object_usd`): upAxis Z, SI units,
+defaultPrim ``/Object`` with RigidBodyAPI, MassAPI (the mass above) and ``wgps:*`` customData, the
+frame at the bottom centre of the bounding box, one ``/Object/geom`` mesh with CollisionAPI and a
+convex-hull approximation, a physics-purpose binding to ``/Object/PhysicsMaterial`` (friction 1,
+restitution 0). Output is deterministic: the same seed gives byte-identical files.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from wgps.config import PROJECT_ROOT
+from wgps.errors import WgpsError
+
+PARTS_DIR = PROJECT_ROOT / "scenes" / "parts"
+SET_PREFIX = "parts-"
+MANIFEST = "manifest.json"
+FAMILIES = ("nut", "washer", "flange", "bolt", "gear", "bracket", "blob")
+#: Default seeds of the two checked-in sets.
+SET_SEEDS = {"dev": 1, "test": 2}
+
+#: Larger horizontal side [m] of a generated part in its resting pose.
+ACROSS_RANGE = (0.010, 0.100)
+#: Height [m] of a generated part in its resting pose.
+HEIGHT_RANGE = (0.005, 0.100)
+#: Smallest side of the bounding box [m] (the loader rejects thinner objects).
+MIN_SIDE = 0.005
+MASS_RANGE = (0.020, 0.300)
+DENSITY_RANGE = (1000.0, 8000.0)
+
+# Display colours (linear RGB), none of them red (the robot is red).
+COLOURS = {
+    "nut": (0.60, 0.62, 0.65),
+    "washer": (0.75, 0.75, 0.70),
+    "flange": (0.35, 0.45, 0.60),
+    "bolt": (0.45, 0.47, 0.50),
+    "gear": (0.85, 0.70, 0.25),
+    "bracket": (0.20, 0.55, 0.35),
+    "blob": (0.55, 0.35, 0.75),
+}
+
+
+class PartError(WgpsError):
+    """A part set cannot be found or a part cannot be generated."""
+
+
+@dataclass
+class Part:
+    """One generated part in its resting pose (frame at the bottom centre of its bounding box)."""
+
+    name: str
+    family: str
+    variant: str
+    seed: int
+    mesh: object  # trimesh.Trimesh
+    density: float
+    """[kg/m^3]"""
+    mass: float
+    """[kg] = density x volume"""
+    params: dict = field(default_factory=dict)
+    """The drawn shape parameters [m] (and counts)."""
+
+    @property
+    def size(self) -> list[float]:
+        """Bounding box [x, y, z] [m] in the resting pose."""
+        return [round(float(e), 5) for e in self.mesh.extents]
+
+    def manifest_entry(self) -> dict:
+        return {
+            "name": self.name,
+            "family": self.family,
+            "variant": self.variant,
+            "size": self.size,
+            "mass": self.mass,
+            "density": self.density,
+            "volume": round(float(self.mesh.volume), 10),
+            "seed": self.seed,
+            "triangles": len(self.mesh.faces),
+            "params": self.params,
+        }
+
+
+# -- part sets ---------------------------------------------------------------------------------
+
+
+def part_sets() -> list[str]:
+    """Names of the generated sets in scenes/parts ("parts-dev", "parts-test", ...)."""
+    return sorted(SET_PREFIX + p.parent.name for p in PARTS_DIR.glob(f"*/{MANIFEST}"))
+
+
+def read_manifest(folder: Path) -> dict:
+    """The manifest of a generated set's folder."""
+    path = Path(folder) / MANIFEST
+    try:
+        return json.loads(path.read_text())
+    except OSError as exc:
+        raise PartError(f"cannot read {path}: {exc.strerror or exc} (run python tools/make_parts.py)") from None
+    except json.JSONDecodeError as exc:
+        raise PartError(f"{path} is not valid JSON ({exc}); regenerate it with python tools/make_parts.py") from None
+
+
+def part_set(name: str) -> list[Path]:
+    """The USD files of the generated set ``name`` ("parts-dev", "parts-test"), in manifest order."""
+    if not name.startswith(SET_PREFIX) or not (PARTS_DIR / name[len(SET_PREFIX) :] / MANIFEST).is_file():
+        known = ", ".join(part_sets()) or "none"
+        raise PartError(
+            f"unknown part set {name!r} (generated sets: {known}; make them with python tools/make_parts.py)"
+        )
+    folder = PARTS_DIR / name[len(SET_PREFIX) :]
+    paths = [folder / f"{p['name']}.usda" for p in read_manifest(folder)["parts"]]
+    missing = [p.name for p in paths if not p.is_file()]
+    if missing:
+        raise PartError(f"part set {name}: {', '.join(missing)} missing in {folder} (run python tools/make_parts.py)")
+    return paths
+
+
+def is_part_set(name: str) -> bool:
+    return name.startswith(SET_PREFIX) and "/" not in name and "." not in name
+
+
+def expand_objects(names: list[str]) -> list[str]:
+    """``names`` with every part-set name replaced by the paths of its USD files."""
+    out: list[str] = []
+    for n in names:
+        if is_part_set(n):
+            out.extend(str(p) for p in part_set(n))
+        else:
+            out.append(n)
+    return out
+
+
+def part_info(path: str | Path) -> dict | None:
+    """The manifest entry of a generated part's USD or STL file (from the manifest beside it), or None."""
+    p = Path(path)
+    manifest = p.parent / MANIFEST
+    if p.suffix.lower() not in (".usda", ".stl") or not manifest.is_file():
+        return None
+    try:
+        parts = json.loads(manifest.read_text()).get("parts", [])
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return None
+    return next((e for e in parts if isinstance(e, dict) and e.get("name") == p.stem), None)
+
+
+# -- geometry ----------------------------------------------------------------------------------
+
+
+def _from_manifold(solid):
+    import trimesh
+
+    out = solid.to_mesh()
+    mesh = trimesh.Trimesh(
+        np.asarray(out.vert_properties, dtype=np.float64)[:, :3], np.asarray(out.tri_verts, dtype=np.int64)
+    )
+    # Booleans can leave coincident vertices on seams: weld them so the shell is closed.
+    mesh.merge_vertices()
+    mesh.remove_unreferenced_vertices()
+    return mesh
+
+
+def _to_manifold(mesh):
+    import manifold3d
+
+    return manifold3d.Manifold(
+        manifold3d.Mesh(
+            vert_properties=np.asarray(mesh.vertices, dtype=np.float32),
+            tri_verts=np.asarray(mesh.faces, dtype=np.uint32),
+        )
+    )
+
+
+def _segments(radius: float, lo: int = 12, hi: int = 32) -> int:
+    """Segments around a circle of ``radius`` [m]: one per 5 mm of circumference, ``lo``-``hi`` (small files)."""
+    return int(np.clip(round(2 * math.pi * radius / 0.005), lo, hi))
+
+
+def _cyl(height: float, radius: float, segments: int | None = None, z0: float = 0.0):
+    import manifold3d
+
+    n = segments or _segments(radius)
+    return manifold3d.Manifold.cylinder(height, radius, -1.0, n).translate((0.0, 0.0, z0))
+
+
+def _bore(height: float, radius: float, segments: int | None = None):
+    """A cylinder reaching 1 mm beyond both faces of a part ``height`` tall (for a through hole)."""
+    return _cyl(height + 0.002, radius, segments, -0.001)
+
+
+def _u(rng: np.random.Generator, lo: float, hi: float) -> float:
+    return float(rng.uniform(lo, hi))
+
+
+def nut(rng: np.random.Generator):
+    af = _u(rng, 0.012, 0.060)
+    h = af * _u(rng, 0.5, 0.9)
+    bore = af * _u(rng, 0.45, 0.6)
+    hexagon = _cyl(h, af / 2 / math.cos(math.pi / 6), 6)
+    params = {"across_flats": af, "height": h, "bore": bore}
+    return hexagon - _bore(h, bore / 2), "hex", params
+
+
+def washer(rng: np.random.Generator):
+    d = _u(rng, 0.025, 0.100)
+    bore = d * _u(rng, 0.3, 0.55)
+    t = _u(rng, 0.005, 0.008)
+    params = {"diameter": d, "bore": bore, "thickness": t}
+    return _cyl(t, d / 2) - _bore(t, bore / 2), "plain", params
+
+
+def flange(rng: np.random.Generator):
+    d = _u(rng, 0.030, 0.100)
+    t = _u(rng, 0.005, 0.012)
+    hub = d * _u(rng, 0.35, 0.6)
+    hub_h = t * _u(rng, 0.8, 2.5)
+    bore = hub * _u(rng, 0.4, 0.7)
+    holes = int(rng.choice([0, 3, 4, 6]))
+    total = t + hub_h
+    solid = _cyl(t, d / 2) + _cyl(hub_h + 0.0005, hub / 2, z0=t - 0.0005)
+    solid = solid - _bore(total, bore / 2)
+    ring = (d - hub) / 2
+    hole = min(0.4 * ring, 0.010)
+    if holes and hole >= 0.003:
+        pitch = (d / 2 + hub / 2) / 2
+        for k in range(holes):
+            a = 2 * math.pi * k / holes
+            solid = solid - _bore(t, hole / 2, 8).translate((pitch * math.cos(a), pitch * math.sin(a), 0.0))
+    else:
+        holes, hole = 0, 0.0
+    params = {"diameter": d, "thickness": t, "hub": hub, "hub_height": hub_h, "bore": bore}
+    params |= {"bolt_holes": holes, "bolt_hole": hole}
+    return solid, f"{holes} holes", params
+
+
+def bolt(rng: np.random.Generator, index: int):
+    if index % 2 == 0:
+        d = _u(rng, 0.005, 0.016)
+        length = _u(rng, 0.020, 0.090)
+        af, head_h = 1.6 * d, 0.65 * d
+        head = _cyl(head_h, af / 2 / math.cos(math.pi / 6), 6)
+        shank = _cyl(length + 0.0005, d / 2, _segments(d / 2, lo=12, hi=16), z0=head_h - 0.0005)
+        return head + shank, "hex bolt", {"diameter": d, "length": length, "head_across_flats": af}
+    d = _u(rng, 0.005, 0.020)
+    length = _u(rng, 0.020, 0.100)
+    return _cyl(length, d / 2, _segments(d / 2, lo=12, hi=16)), "pin", {"diameter": d, "length": length}
+
+
+def gear(rng: np.random.Generator):
+    import manifold3d
+
+    teeth = int(rng.integers(10, 25))
+    d = _u(rng, 0.025, 0.100)
+    t = _u(rng, 0.006, 0.025)
+    bore = d * _u(rng, 0.15, 0.3)
+    module = d / (teeth + 2)
+    tip, root = d / 2, d / 2 - 2.25 * module
+    pitch = 2 * math.pi / teeth
+    outline = []
+    for k in range(teeth):
+        a = k * pitch
+        for r, da in ((root, -0.27), (tip, -0.12), (tip, 0.12), (root, 0.27)):
+            outline.append((r * math.cos(a + da * pitch), r * math.sin(a + da * pitch)))
+    body = manifold3d.Manifold.extrude(manifold3d.CrossSection([np.asarray(outline)]), t)
+    params = {"teeth": teeth, "diameter": d, "thickness": t, "bore": bore, "module": module}
+    return body - _bore(t, bore / 2), f"{teeth} teeth", params
+
+
+def bracket(rng: np.random.Generator):
+    import manifold3d
+
+    a = _u(rng, 0.025, 0.090)
+    b = _u(rng, 0.015, 0.060)
+    w = _u(rng, 0.012, 0.050)
+    th = _u(rng, 0.003, 0.006)
+    profile = np.array([(0, 0), (a, 0), (a, th), (th, th), (th, b), (0, b)])
+    # The L profile in x-z, extruded along y (extrude goes along z: rotate the result).
+    solid = manifold3d.Manifold.extrude(manifold3d.CrossSection([profile]), w).rotate((90.0, 0.0, 0.0))
+    hole = min(0.4 * w, 0.008)
+    holes = 0
+    if a - th > 2.5 * hole:  # a vertical hole through the base leg
+        solid = solid - _bore(th, hole / 2, 10).translate(((a + th) / 2, -w / 2, 0.0))
+        holes += 1
+    if b - th > 2.5 * hole:  # a horizontal hole through the upright leg
+        solid = solid - _bore(th, hole / 2, 10).rotate((0.0, 90.0, 0.0)).translate((0.0, -w / 2, (b + th) / 2))
+        holes += 1
+    params = {"leg_a": a, "leg_b": b, "width": w, "thickness": th, "hole": hole if holes else 0.0}
+    return solid, f"{holes} holes", params
+
+
+def blob(rng: np.random.Generator, index: int):
+    import manifold3d
+    import trimesh
+
+    if index % 2 == 0:
+        sphere = trimesh.creation.icosphere(subdivisions=2)
+        noise = rng.normal(size=len(sphere.vertices))
+        neighbours = sphere.vertex_neighbors
+        for _ in range(3):  # smooth the noise over the mesh: bumps, not spikes
+            noise = np.array([0.5 * noise[i] + 0.5 * noise[n].mean() for i, n in enumerate(neighbours)])
+        noise /= max(np.abs(noise).max(), 1e-9)
+        amplitude = _u(rng, 0.1, 0.3)
+        axes = np.array([_u(rng, 0.010, 0.045), 0.0, 0.0])
+        axes[1], axes[2] = axes[0] * _u(rng, 0.5, 1.0), axes[0] * _u(rng, 0.4, 1.0)
+        # Star-shaped (a radius per direction, all > 0): never self-intersecting.
+        vertices = sphere.vertices * (1.0 + amplitude * noise)[:, None] * axes
+        mesh = trimesh.Trimesh(vertices, sphere.faces)
+        params = {"semi_axes": axes.tolist(), "amplitude": amplitude}
+        return _to_manifold(mesh), "icosphere", params
+    count = int(rng.integers(2, 5))
+    radii = [_u(rng, 0.008, 0.025) for _ in range(count)]
+    centres = [np.zeros(3)]
+    for k in range(1, count):  # each sphere overlaps the previous one: one connected solid
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        centres.append(centres[-1] + direction * 0.7 * max(radii[k], radii[k - 1]))
+    spheres = [
+        manifold3d.Manifold.sphere(r, _segments(r, lo=12, hi=16)).translate(tuple(c)) for r, c in zip(radii, centres)
+    ]
+    solid = manifold3d.Manifold.batch_boolean(spheres, manifold3d.OpType.Add)
+    return solid, f"{count} spheres", {"radii": radii, "centres": [c.tolist() for c in centres]}
+
+
+def rest(mesh):
+    """``mesh`` in its most probable resting pose, longer footprint side along x, bottom centre at 0.
+
+    The pose is trimesh's most probable stable pose (``compute_stable_poses``, no centre-of-mass
+    perturbation: deterministic), the yaw the one that makes the footprint's minimum-area rectangle
+    axis-aligned, as ``tools/make_objects.py`` does for the SO-100 part.
+    """
+    import trimesh
+
+    transforms, _probabilities = trimesh.poses.compute_stable_poses(mesh, sigma=0.0, n_samples=1)
+    mesh = mesh.copy()
+    mesh.apply_transform(transforms[0])
+    to_rect, rect = trimesh.bounds.oriented_bounds_2D(mesh.convex_hull.vertices[:, :2])
+    yaw = np.eye(4)
+    yaw[:2, :2] = to_rect[:2, :2]
+    if rect[1] > rect[0]:
+        yaw = trimesh.transformations.rotation_matrix(np.pi / 2.0, [0, 0, 1]) @ yaw
+    mesh.apply_transform(yaw)
+    lo, hi = mesh.bounds
+    mesh.apply_translation([-(lo[0] + hi[0]) / 2.0, -(lo[1] + hi[1]) / 2.0, -lo[2]])
+    return mesh
+
+
+def support_margin(mesh, tol: float = 1e-5) -> float:
+    """Distance [m] of the centre of mass's projection inside the support polygon (the convex hull of
+    the vertices within ``tol`` of the lowest point); negative when it falls outside."""
+    import shapely.geometry
+
+    z0 = mesh.vertices[:, 2].min()
+    foot = mesh.vertices[mesh.vertices[:, 2] <= z0 + tol][:, :2]
+    polygon = shapely.geometry.MultiPoint([tuple(p) for p in foot]).convex_hull
+    com = shapely.geometry.Point(*mesh.center_mass[:2])
+    if polygon.geom_type != "Polygon":
+        return -float(polygon.distance(com)) if polygon.distance(com) > 0 else 0.0
+    distance = float(polygon.exterior.distance(com))
+    return distance if polygon.contains(com) else -distance
+
+
+def _fits(mesh) -> bool:
+    ext = mesh.extents
+    v = mesh.volume
+    return (
+        ACROSS_RANGE[0] <= max(ext[0], ext[1]) <= ACROSS_RANGE[1]
+        and HEIGHT_RANGE[0] <= ext[2] <= HEIGHT_RANGE[1]
+        and ext.min() >= MIN_SIDE
+        and MASS_RANGE[0] / DENSITY_RANGE[1] <= v <= MASS_RANGE[1] / DENSITY_RANGE[0]
+    )
+
+
+def _rounded(params: dict) -> dict:
+    def r(v):
+        if isinstance(v, float):
+            return round(v, 5)
+        if isinstance(v, list):
+            return [r(x) for x in v]
+        return v
+
+    return {k: r(v) for k, v in params.items()}
+
+
+def part_seed(set_seed: int, family: str, index: int) -> int:
+    """The seed of one part: it alone reproduces the part (``make_part(family, seed, index)``)."""
+    return 10_000 * set_seed + 1000 * FAMILIES.index(family) + index
+
+
+def make_part(family: str, seed: int, index: int, name: str = "", tries: int = 1000) -> Part:
+    """Draw one part of ``family`` from ``seed`` (see the module docstring for the ranges and the mass rule)."""
+    makers = {"nut": nut, "washer": washer, "flange": flange, "gear": gear, "bracket": bracket}
+    rng = np.random.default_rng(seed)
+    for _ in range(tries):
+        if family in makers:
+            solid, variant, params = makers[family](rng)
+        elif family == "bolt":
+            solid, variant, params = bolt(rng, index)
+        elif family == "blob":
+            solid, variant, params = blob(rng, index)
+        else:
+            raise PartError(f"unknown part family {family!r} (one of {', '.join(FAMILIES)})")
+        mesh = _from_manifold(solid)
+        if not mesh.is_watertight or not mesh.is_volume:
+            continue
+        mesh = rest(mesh)
+        if not _fits(mesh):
+            continue
+        v = float(mesh.volume)
+        # Density range that keeps the mass inside MASS_RANGE (a hair inside, for the rounding).
+        lo = max(DENSITY_RANGE[0], 1.001 * MASS_RANGE[0] / v)
+        hi = min(DENSITY_RANGE[1], 0.999 * MASS_RANGE[1] / v)
+        if lo > hi:
+            continue
+        density = float(round(rng.uniform(lo, hi)))
+        mass = round(density * v, 5)
+        return Part(name or f"{family}_{index}", family, variant, seed, mesh, density, mass, _rounded(params))
+    raise PartError(f"no {family} from seed {seed} fits the size and mass ranges in {tries} draws")
+
+
+def make_set(set_name: str, seed: int, count: int) -> list[Part]:
+    """``count`` parts of every family for the set ``set_name`` (names ``<set>_<family>_<k>``)."""
+    return [
+        make_part(family, part_seed(seed, family, k), k, f"{set_name}_{family}_{k}")
+        for family in FAMILIES
+        for k in range(count)
+    ]
+
+
+# -- files -------------------------------------------------------------------------------------
+
+
+def write_object_usd(path: Path, mesh, mass: float, description: str, colour, custom: dict | None = None) -> None:
+    """Write ``mesh`` (trimesh, object frame) as a USD object file in the convention of tools/make_objects.py."""
+    from pxr import Gf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
+
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    UsdPhysics.SetStageKilogramsPerUnit(stage, 1.0)
+    obj = UsdGeom.Xform.Define(stage, "/Object").GetPrim()
+    stage.SetDefaultPrim(obj)
+    UsdPhysics.RigidBodyAPI.Apply(obj)
+    UsdPhysics.MassAPI.Apply(obj).CreateMassAttr(float(mass))
+    obj.SetCustomDataByKey("wgps:description", description)
+    for key, value in (custom or {}).items():
+        obj.SetCustomDataByKey(f"wgps:{key}", value)
+    material = UsdShade.Material.Define(stage, "/Object/PhysicsMaterial")
+    phys = UsdPhysics.MaterialAPI.Apply(material.GetPrim())
+    phys.CreateStaticFrictionAttr(1.0)
+    phys.CreateDynamicFrictionAttr(1.0)
+    phys.CreateRestitutionAttr(0.0)
+
+    geom = UsdGeom.Mesh.Define(stage, "/Object/geom")
+    geom.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(mesh.vertices, dtype=np.float32)))
+    geom.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(mesh.faces), 3, dtype=np.int32)))
+    geom.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(np.ascontiguousarray(mesh.faces.ravel(), dtype=np.int32)))
+    geom.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    prim = geom.GetPrim()
+    UsdPhysics.CollisionAPI.Apply(prim)
+    geom.CreateDisplayColorAttr(Vt.Vec3fArray([Gf.Vec3f(*colour)]))
+    UsdShade.MaterialBindingAPI.Apply(prim).Bind(material, UsdShade.Tokens.weakerThanDescendants, "physics")
+    geom.CreateExtentAttr(UsdGeom.Boundable.ComputeExtentFromPlugins(geom, Usd.TimeCode.Default()))
+    # The collider is the convex hull (bores and pockets filled in): parts are grasped from outside.
+    UsdPhysics.MeshCollisionAPI.Apply(prim).CreateApproximationAttr(UsdPhysics.Tokens.convexHull)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    stage.GetRootLayer().Export(str(path))
+
+
+def write_part(folder: Path, part: Part) -> tuple[Path, Path]:
+    """Write ``part`` as ``<name>.stl`` and ``<name>.usda`` into ``folder``; the two paths."""
+    folder.mkdir(parents=True, exist_ok=True)
+    stl, usd = folder / f"{part.name}.stl", folder / f"{part.name}.usda"
+    stl.write_bytes(part.mesh.export(file_type="stl"))
+    size = " x ".join(f"{1000 * e:.0f}" for e in part.size)
+    description = (
+        f"Generated {part.family} ({part.variant}), {size} mm, {1000 * part.mass:.0f} g "
+        f"at {part.density:.0f} kg/m^3, resting pose (tools/make_parts.py, seed {part.seed})."
+    )
+    custom = {"family": part.family, "variant": part.variant, "seed": part.seed}
+    custom |= {"density": part.density, "mesh": stl.name, "generator": "tools/make_parts.py"}
+    write_object_usd(usd, part.mesh, part.mass, description, COLOURS[part.family], custom)
+    return stl, usd
+
+
+def write_set(folder: Path, set_name: str, seed: int, parts: list[Part]) -> Path:
+    """Write every part of a set and its manifest into ``folder`` (stale part files are removed first)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for old in [*folder.glob("*.stl"), *folder.glob("*.usda")]:
+        if part_info(old) is not None:
+            old.unlink()
+    for part in parts:
+        write_part(folder, part)
+    manifest = {
+        "set": set_name,
+        "seed": seed,
+        "generator": "tools/make_parts.py",
+        "units": {"size": "m", "mass": "kg", "density": "kg/m^3", "volume": "m^3"},
+        "parts": [p.manifest_entry() for p in parts],
+    }
+    path = folder / MANIFEST
+    path.write_text(json.dumps(manifest, indent=1) + "\n")
+    return path
