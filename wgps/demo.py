@@ -28,6 +28,7 @@ from pathlib import Path
 
 from wgps.config import WorldConfig, load_config, resolve_path, split_cli_overrides
 from wgps.errors import WgpsError, cli_main
+from wgps.files import writable_folder
 
 COLUMNS = [
     "object",
@@ -127,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     from wgps.world import World
 
     wp.config.quiet = True
-    args.out.mkdir(parents=True, exist_ok=True)
+    writable_folder(args.out, "--out")
     rows, used = [], set()
     for spec in tqdm(objects, desc="objects", unit="object"):
         row = object_row(spec)

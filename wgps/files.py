@@ -30,6 +30,23 @@ def fault_point(name: str) -> None:
         os.kill(os.getpid(), signal.SIGKILL)
 
 
+def writable_folder(path: Path, flag: str) -> Path:
+    """``path`` as a folder this process may write into (created if missing); a :class:`WgpsError`
+    naming ``flag`` (the command-line option that gave it) otherwise."""
+    from wgps.errors import WgpsError
+
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise WgpsError(f"{flag} {path} is a file, not a folder: choose another {flag}")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise WgpsError(f"cannot create {flag} {path}: {exc.strerror}") from None
+    if not os.access(path, os.W_OK):
+        raise WgpsError(f"{flag} {path} is not writable: choose another {flag}")
+    return path
+
+
 def atomic_write(path: Path, data: bytes | str, previous: Path | None = None) -> None:
     """Replace ``path`` with ``data`` in one step: written to a temporary file beside it, flushed to
     disk, then renamed over it (a crash leaves either the old file or the new one).

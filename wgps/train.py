@@ -37,7 +37,7 @@ from wgps.config import (
 )
 from wgps.dynamics import KINDS
 from wgps.errors import WgpsError, cli_main
-from wgps.files import atomic_write, code_version, fault_point
+from wgps.files import atomic_write, code_version, fault_point, writable_folder
 from wgps.policy.policy import save_policy
 
 DEFAULT_CONFIG = "configs/mdgps_cylinder.toml"
@@ -128,21 +128,15 @@ class RunFolder:
 
     def start(self, cfg_dict: dict, resume: bool) -> dict | None:
         """Check the folder for this config; the checkpoint to resume from (or None for a fresh start)."""
-        out = self.out
-        if out.exists() and not out.is_dir():
-            raise WgpsError(f"--out {out} is a file, not a folder: choose another --out")
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise WgpsError(f"cannot create the run folder {out}: {exc.strerror}") from None
-        if not os.access(out, os.W_OK):
-            raise WgpsError(f"the run folder {out} is not writable: choose another --out")
+        out = writable_folder(self.out, "--out")
         if not self.checkpoint.exists():
             if resume:
                 raise WgpsError(f"nothing to resume in {out}: it holds no checkpoint.pkl (start without --resume)")
             self._write_snapshot(cfg_dict)
             return None
         snapshot = out / "config.json"
+        if not snapshot.is_file():
+            raise WgpsError(f"{out} holds a checkpoint.pkl but no config.json: not a run folder, use another --out")
         try:
             old = to_dict(from_snapshot(WorldConfig, json.loads(snapshot.read_text())))
         except (OSError, ValueError, WgpsError):

@@ -27,7 +27,6 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -39,6 +38,7 @@ from wgps.errors import WgpsError, cli_main
 from wgps.evaluate.baselines import PLANNER, BlankedImage, OpenLoopPlanner
 from wgps.evaluate.cache import BLANKED, CellCache, ObjectTrials, file_digest
 from wgps.evaluate.reports import write_diagnostics, write_robustness, write_success_table
+from wgps.files import writable_folder
 from wgps.policy.policy import load_policy, policy_file
 
 
@@ -60,17 +60,6 @@ def _offsets(text: str) -> list[float]:
             )
         out.append(v)
     return out
-
-
-def _writable_folder(path: Path, flag: str) -> None:
-    if path.exists() and not path.is_dir():
-        raise WgpsError(f"{flag} {path} is a file, not a folder: choose another {flag}")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise WgpsError(f"cannot create {flag} {path}: {exc.strerror}") from None
-    if not os.access(path, os.W_OK):
-        raise WgpsError(f"{flag} {path} is not writable: choose another {flag}")
 
 
 def _pose_errors(trials: int, offset: float, rng: np.random.Generator) -> np.ndarray:
@@ -110,9 +99,9 @@ def main(argv: list[str] | None = None) -> int:
     if not objects:
         raise WgpsError("--objects names no object: give catalogue names or mesh paths, comma-separated")
     offsets = _offsets(args.pose_error) if args.pose_error else []
-    _writable_folder(args.out, "--out")
+    writable_folder(args.out, "--out")
     if args.record:
-        _writable_folder(args.record, "--record")
+        writable_folder(args.record, "--record")
     policies = [(_label(r), *load_policy(r)) for r in args.policy]
     base_cfg = policies[0][2]
     if overrides:
