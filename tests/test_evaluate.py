@@ -198,19 +198,9 @@ def untrained_policy(tmp_path_factory):
 def test_evaluate_writes_tables_and_reports_unholdable(untrained_policy):
     root = untrained_policy
     out = root / "out"
-    r = evaluate(
-        "--policy",
-        str(root / "run"),
-        "--objects",
-        f"cylinder,{root / 'crate.stl'}",
-        "--trials",
-        "2",
-        "--pose-error",
-        "0,0.03",
-        "--out",
-        str(out),
-        *TINY,
-    )
+    args = ["--policy", str(root / "run"), "--objects", f"cylinder,{root / 'crate.stl'}", "--trials", "2"]
+    args += ["--pose-error", "0,0.03", "--out", str(out), *TINY]
+    r = evaluate(*args)
     assert r.returncode == 0, r.stderr[-3000:]
     for name in (
         *("success.md", "success.csv", "success.png", "robustness.md", "robustness.csv", "robustness.png"),
@@ -228,19 +218,7 @@ def test_evaluate_writes_tables_and_reports_unholdable(untrained_policy):
     # an 8-step episode reaches nothing: the planner's and the untrained policy's trials are all misses
     assert all(line.split(",")[5] in ("missed", "pushed away") for line in trials_csv[1:])
     # run again: every result comes from cells.json, the tables are the same
-    r2 = evaluate(
-        "--policy",
-        str(root / "run"),
-        "--objects",
-        f"cylinder,{root / 'crate.stl'}",
-        "--trials",
-        "2",
-        "--pose-error",
-        "0,0.03",
-        "--out",
-        str(out),
-        *TINY,
-    )
+    r2 = evaluate(*args)
     assert r2.returncode == 0, r2.stderr[-3000:]
     assert "(0 results measured, 8 reused" in r2.stdout
     assert (out / "success.md").read_text() == table and (out / "robustness.csv").read_text() == rob

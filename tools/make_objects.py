@@ -30,6 +30,8 @@ import shapely.geometry
 import trimesh
 from pxr import Gf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
 
+from wgps.scene.parts import rest
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = REPO_ROOT / "scenes" / "objects"
 
@@ -306,29 +308,12 @@ def simplify(mesh: trimesh.Trimesh, max_faces: int) -> trimesh.Trimesh:
     raise SetupError(f"could not simplify the SO-100 part below {max_faces} faces")
 
 
-def stable_pose(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
-    """Rotate ``mesh`` into its most probable resting pose, long side along x."""
-    # sigma=0 and n_samples=1 make the result deterministic (no centre-of-mass perturbation).
-    transforms, _probabilities = trimesh.poses.compute_stable_poses(mesh, sigma=0.0, n_samples=1)
-    mesh = mesh.copy()
-    mesh.apply_transform(transforms[0])
-    # The pose's yaw is arbitrary; turn the part so its minimum-area footprint rectangle is
-    # axis-aligned (tightest bounding box), with the longer side along x.
-    to_rect, rect = trimesh.bounds.oriented_bounds_2D(mesh.convex_hull.vertices[:, :2])
-    yaw = np.eye(4)
-    yaw[:2, :2] = to_rect[:2, :2]
-    if rect[1] > rect[0]:
-        yaw = trimesh.transformations.rotation_matrix(np.pi / 2.0, [0, 0, 1]) @ yaw
-    mesh.apply_transform(yaw)
-    return mesh
-
-
 def make_mechanical_part(out: Path) -> None:
     """Light orange printed SO-100 wrist part, scaled to ~6 cm (convex-hull collider)."""
     path = out / "mechanical_part.usda"
     source = find_so100_part(SO100_PART)
     mesh = trimesh.load_mesh(source, process=True)
-    mesh = stable_pose(simplify(mesh, MAX_PART_FACES))
+    mesh = rest(simplify(mesh, MAX_PART_FACES))  # most probable resting pose, long side along x
     extent = mesh.extents
     scale = round(0.06 / max(extent[0], extent[1]), 4)
     mesh.apply_scale(scale)
