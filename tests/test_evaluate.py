@@ -13,6 +13,7 @@ import pytest
 from conftest import make_world
 
 from wgps.config import PROJECT_ROOT, WorldConfig, load_config
+from wgps.controller import Controller
 from wgps.evaluate.cache import BLANKED, CellCache, ObjectTrials
 from wgps.evaluate.reports import wilson
 
@@ -131,12 +132,11 @@ def test_an_edited_mesh_file_is_measured_again(tmp_path):
 # -- trials -------------------------------------------------------------------------------------------
 
 
-class _PerWorld:
+class _PerWorld(Controller):
     """world 0: the open-loop planner to the grasping posture; world 1: a PD hold of the start pose."""
 
     def __init__(self, planner, hold):
         self.planner, self.hold = planner, hold
-        self.needs_image = False
 
     @property
     def horizon(self):

@@ -259,3 +259,23 @@ def test_a_failed_start_does_not_lock_the_folder(tmp_path):
     assert r.returncode == 2 and "missing.stl" in r.stderr
     r = run("--out", str(out), *TINY, "--stop-after", "1")  # the corrected config takes the folder
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+@pytest.mark.slow
+def test_mdgps_with_believed_pose_errors_resumes_exactly(tmp_path):
+    """Training with the policy observing a wrong object pose (its own RNG stream, checkpointed) runs,
+    and a kill after the first iteration resumes to the same numbers."""
+    args = tiny_mdgps(tmp_path / "vision") + [
+        "--algorithm.pose_error_radius",
+        "0.03",
+        "--algorithm.pose_error_yaw",
+        "0.3",
+    ]
+    keys = ("mean_cost", "final_eef_distance_m", "kl", "sstep_loss")
+    full, _ = _resume_equals_uninterrupted(tmp_path, args, keys)
+    plain = tmp_path / "plain"
+    assert run("--out", str(plain), *tiny_mdgps(tmp_path / "vision")).returncode == 0
+    # Iteration 0 samples the controllers, which act on the true state: the same samples and cost as
+    # without errors. The policy learns from another observation, so its S-step loss differs.
+    assert _rows(full, ("mean_cost",))[0] == _rows(plain, ("mean_cost",))[0]
+    assert _rows(full, ("sstep_loss",)) != _rows(plain, ("sstep_loss",))

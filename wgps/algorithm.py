@@ -147,6 +147,8 @@ class Algorithm:
         self._initial_controller = init_controller(self.T, DX, w0.initial_q, inertia, cfg.trajopt)
         self.states = [ConditionState(self._initial_controller) for _ in self.conditions]
         self.rng = rng or np.random.default_rng(cfg.seed)
+        # Believed-pose errors come from their own stream, so switching them on leaves every other draw as it was.
+        self.pose_rng = np.random.default_rng([cfg.seed, 1])
         self.samples_used = 0
         self._timings: dict[str, float] = {}
 
@@ -229,21 +231,37 @@ class Algorithm:
         finally:
             self._timings[phase] = self._timings.get(phase, 0.0) + time.perf_counter() - t0
 
+    def pose_errors(self, n: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Errors of the object pose given to the planner for ``n`` training samples: positions [n, 3] [m]
+        uniform in a disc of ``algorithm.pose_error_radius``, yaws [n] [rad] uniform in
+        +-``algorithm.pose_error_yaw``; (None, None) when both are 0 or no policy observes them."""
+        a = self.cfg.algorithm
+        if not self.needs_images or (a.pose_error_radius == 0 and a.pose_error_yaw == 0):
+            return None, None
+        r = a.pose_error_radius * np.sqrt(self.pose_rng.uniform(0.0, 1.0, n))
+        angle = self.pose_rng.uniform(0.0, 2 * np.pi, n)
+        yaw = self.pose_rng.uniform(-a.pose_error_yaw, a.pose_error_yaw, n)
+        return np.stack([r * np.cos(angle), r * np.sin(angle), np.zeros(n)], axis=1), yaw
+
     def draw_samples(
         self, itr: int | None, noisy: bool = True, recording_dir: Path | None = None
     ) -> dict[str, Samples]:
-        """Samples of every condition, grasp outcomes included, per object."""
+        """Samples of every condition, grasp outcomes included, per object (training draws believed-pose
+        errors, :meth:`pose_errors`; the final evaluation, ``itr = None``, gives the true pose)."""
         from wgps.recording import recording_path
 
         out = {}
         for name in self._objects:
             placements, conds = self.placements(name)
+            pose_error, yaw_error = (None, None) if itr is None else self.pose_errors(len(conds))
             trials = run_trials(
                 self.world(name),
                 self.acting_controller(name, itr),
                 placements,
                 self.rng,
                 noisy=noisy,
+                pose_error=pose_error,
+                yaw_error=yaw_error,
                 condition_index=conds,
                 recording=None if recording_dir is None else recording_path(recording_dir, name),
                 render=self.needs_images and itr is not None,
@@ -340,6 +358,7 @@ class Algorithm:
             "dynamics": dynamics,
             "samples_used": self.samples_used,
             "rng": self.rng.bit_generator.state,
+            "pose_rng": self.pose_rng.bit_generator.state,
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -360,6 +379,7 @@ class Algorithm:
             self.dynamics(m).load_state_dict(d)
         self.samples_used = state["samples_used"]
         self.rng.bit_generator.state = state["rng"]
+        self.pose_rng.bit_generator.state = state["pose_rng"]
 
 
 class TrajOptAlgorithm(Algorithm):

@@ -270,6 +270,11 @@ class AlgorithmConfig:
     """Trajectories sampled per condition per iteration (batched as worlds), split between the objects."""
     initial_state_var: Annotated[float, Range(gt=0)] = 1e-6
     """Floor of the initial-state covariance."""
+    pose_error_radius: Annotated[float, Range(ge=0, le=0.2)] = 0.0
+    """MDGPS: the policy observes a grasping posture planned from the object position plus an error drawn
+    per sample uniformly in a disc of this radius [m] (the cost and controllers keep the true one); 0: off."""
+    pose_error_yaw: Annotated[float, Range(ge=0, le=3.1416)] = 0.0
+    """MDGPS: and from the object yaw plus an error drawn uniformly in +-this [rad]; 0: off."""
 
 
 @dataclass

@@ -22,6 +22,10 @@ class Controller(Protocol):
 
     needs_image: ClassVar[bool] = False
     """Whether :meth:`act` reads the camera image (the sampler renders it only then)."""
+    observes: ClassVar[bool] = False
+    """Whether :meth:`act` gets the observation (eef terms against the *believed* grasping posture,
+    :meth:`wgps.world.World.observation`) instead of the true state: a policy does, a controller of
+    the trajectory optimiser does not."""
 
     @property
     def horizon(self) -> int | None:

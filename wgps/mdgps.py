@@ -74,10 +74,11 @@ class MDGPSAlgorithm(Algorithm):
         K = np.stack([c.K for c in ctrls])  # [N, T, dU, dX]
         k = np.stack([c.k for c in ctrls])
         prc = np.stack([c.inv_pol_covar for c in ctrls])  # [N, T, dU, dU]
-        u_target = np.einsum("ntij,ntj->nti", K, samples.x) + k
+        u_target = np.einsum("ntij,ntj->nti", K, samples.x) + k  # the controllers act on the true state
         flat = lambda a: a.reshape(N * T, *a.shape[2:])  # noqa: E731
+        obs = flat(samples.observed())  # the policy on what it observes
         return self.policy.fit(
-            flat(samples.obs_image), flat(samples.x), flat(u_target), flat(prc), self.cfg.policy, train_conv, self.rng
+            flat(samples.obs_image), obs, flat(u_target), flat(prc), self.cfg.policy, train_conv, self.rng
         )
 
     def _train_conv(self, itr: int) -> bool:
@@ -92,7 +93,8 @@ class MDGPSAlgorithm(Algorithm):
         with self.timed("t_policy_fit"):
             N, T = samples.N, samples.T
             flat_img = samples.obs_image.reshape(N * T, *samples.obs_image.shape[2:])
-            u_pol = self.policy.mean_actions(flat_img, samples.x.reshape(N * T, -1)).reshape(N, T, -1)
+            # The policy acts on what it observes; its linear fit is in the true state the C-step uses.
+            u_pol = self.policy.mean_actions(flat_img, samples.observed().reshape(N * T, -1)).reshape(N, T, -1)
             fits = []
             for m in range(self.M):
                 sel = samples.condition == m

@@ -29,6 +29,13 @@ class Samples:
     """[N] index of the condition each sample was drawn in."""
     placement: np.ndarray | None = None
     """[N, 3] the object placement [dx, dy, yaw] ([m], [m], [rad]) each sample was drawn at."""
+    obs: np.ndarray | None = None
+    """[N, T, dX] the states as a policy observed them (eef terms against the believed grasping
+    posture) when that differs from ``x``; None: the same as ``x``."""
+
+    def observed(self) -> np.ndarray:
+        """[N, T, dX] what a policy observed: ``obs``, or ``x`` where they are the same."""
+        return self.x if self.obs is None else self.obs
 
     def __post_init__(self):
         self.x = np.asarray(self.x, dtype=np.float64)
@@ -64,6 +71,7 @@ class Samples:
             pick(self.grasp_success),
             pick(self.condition),
             pick(self.placement),
+            pick(self.obs),
         )
 
     @staticmethod
@@ -71,6 +79,8 @@ class Samples:
         """The samples of ``parts`` one after another (optional fields kept where every part has them)."""
 
         def join(name):
+            if name == "obs" and any(p.obs is not None for p in parts):
+                return np.concatenate([p.observed() for p in parts])
             if any(getattr(p, name) is None for p in parts):
                 return None
             return np.concatenate([getattr(p, name) for p in parts])

@@ -20,6 +20,7 @@ def sample(
     render: bool = False,
     progress: bool = False,
     object_pose_error: np.ndarray | None = None,
+    yaw_error: np.ndarray | None = None,
 ) -> Samples:
     """One trajectory per world: reset to ``conditions [W, 3]``, run ``controller`` for its horizon
     (else the episode's).
@@ -27,15 +28,18 @@ def sample(
     ``condition_index [W]`` labels each sample's condition. ``noisy``: actions carry the
     controller's noise (else its mean action; the standard normal draws are taken from ``rng``
     either way, so a noise-free rollout leaves ``rng`` where a noisy one would).
-    ``object_pose_error [W, 3]`` misleads the grasp planner (see :meth:`World.reset`).
+    ``object_pose_error [W, 3]`` [m] and ``yaw_error [W]`` [rad] mislead the grasp planner (see
+    :meth:`World.reset`): the samples' ``x`` stays the true state, their ``obs`` what a policy observed,
+    and a controller that ``observes`` acts on the latter.
     Images are rendered when ``render`` is set or the controller needs them.
     """
     needs_image = controller.needs_image
     render = render or needs_image
     W, T = world.num_worlds, controller.horizon or world.cfg.sim.horizon
-    x = world.reset(conditions, object_pose_error=object_pose_error)
+    x = world.reset(conditions, object_pose_error=object_pose_error, yaw_error=yaw_error)
     controller.begin(world)
     X = np.zeros((W, T, x.shape[1]))
+    O = np.zeros_like(X) if world.misled else None  # what a policy observes, when it is not x
     U = np.zeros((W, T, DQ))
     images = np.zeros((W, T, world.cfg.camera.height, world.cfg.camera.width, 3), dtype=np.uint8) if render else None
     steps = range(T)
@@ -45,10 +49,14 @@ def sample(
         steps = tqdm(steps, desc="sampling", unit="step", leave=False)
     for t in steps:
         X[:, t] = x
+        o = x
+        if O is not None:
+            o = O[:, t] = world.observation(x)
         if render:
             images[:, t] = world.render()
         noise = rng.standard_normal((W, DQ))
-        U[:, t] = controller.act(x, t, noise if noisy else None, image=images[:, t] if needs_image else None)
+        acts_on = o if controller.observes else x
+        U[:, t] = controller.act(acts_on, t, noise if noisy else None, image=images[:, t] if needs_image else None)
         x = world.step(U[:, t])
         fault_point("sample")
     return Samples(
@@ -57,4 +65,5 @@ def sample(
         obs_image=images,
         condition=np.asarray(condition_index),
         placement=np.asarray(conditions, dtype=np.float64),
+        obs=O,
     )

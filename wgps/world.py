@@ -175,6 +175,7 @@ class World:
         self._gravity = wp.zeros(self.model.joint_dof_count, dtype=float, device=d)
         self._eef = wp.zeros((W, 18), dtype=float, device=d)
         self._targets = wp.zeros((W, N_POINTS), dtype=wp.vec3, device=d)
+        self._believed_targets = wp.zeros((W, N_POINTS), dtype=wp.vec3, device=d)
         self._arm_mask = wp.array(self._is_arm_articulation, dtype=bool, device=d)
         self._finger_f = 0.0
         self._episode_gains()
@@ -319,13 +320,23 @@ class World:
         pose[1, 3] += dy
         return pose
 
-    def reset(self, conditions: np.ndarray | None = None, object_pose_error: np.ndarray | None = None):
+    def reset(
+        self,
+        conditions: np.ndarray | None = None,
+        object_pose_error: np.ndarray | None = None,
+        yaw_error: np.ndarray | None = None,
+    ):
         """Put every world at the initial arm configuration with the object at its condition.
 
         Args:
             conditions: [W, 3] object placements [dx, dy, yaw] (default: the config's, cycled).
             object_pose_error: [W, 3] error [m] added to the object position *given to the planner*
                 (the true object is not moved).
+            yaw_error: [W] error [rad] added to the object yaw given to the planner.
+
+        The state (:meth:`state`, what the cost and the controllers see) measures the gripper points
+        against the grasping posture planned on the true object; the observation
+        (:meth:`observation`, what a policy sees) against the one planned on the believed pose.
         """
         W = self.num_worlds
         conditions = self.default_conditions() if conditions is None else np.asarray(conditions, dtype=np.float64)
@@ -336,21 +347,29 @@ class World:
         q[self.finger_coords] = self.gripper.stroke
         self.grasps, self.true_grasps = [], []
         targets = np.zeros((W, N_POINTS, 3))
+        believed_targets = np.zeros((W, N_POINTS, 3))
         for w in range(W):
             pose = self.object_pose(conditions[w])
             q[self.object_coords[w] : self.object_coords[w] + 3] = pose[:3, 3]
             q[self.object_coords[w] + 3 : self.object_coords[w] + 7] = quat_from_matrix(pose[:3, :3])
             true = plan_grasp(self.task.object_mesh, pose, self.task.table_top_z, self.gripper)
             g = true
-            if object_pose_error is not None and np.any(object_pose_error[w] != 0):
-                believed = pose.copy()
-                believed[:3, 3] += object_pose_error[w]
+            dp = np.zeros(3) if object_pose_error is None else np.asarray(object_pose_error[w], dtype=np.float64)
+            dyaw = 0.0 if yaw_error is None else float(yaw_error[w])
+            if np.any(dp != 0) or dyaw != 0:
+                believed = self.object_pose(conditions[w] + np.array([0.0, 0.0, dyaw]))
+                believed[:3, 3] += dp
                 g = plan_grasp(self.task.object_mesh, believed, self.task.table_top_z, self.gripper)
             self.grasps.append(g)
             self.true_grasps.append(true)
-            targets[w] = self.points_at(g.tool_pose[None])[0]
+            targets[w] = self.points_at(true.tool_pose[None])[0]
+            believed_targets[w] = self.points_at(g.tool_pose[None])[0]
         self.target_points = targets
+        self.believed_target_points = believed_targets
+        #: Whether any world's planner was given a wrong object pose (then observation() != state()).
+        self.misled = not np.array_equal(targets, believed_targets)
         self._targets.assign(targets.astype(np.float32))
+        self._believed_targets.assign(believed_targets.astype(np.float32))
         self.model.joint_q.assign(q)
         self.model.joint_qd.zero_()
         for s in (self.state_0, self.state_1):
@@ -446,12 +465,14 @@ class World:
         self.launch_eef_terms(self.state_0, self._eef)
         return self._eef.numpy().astype(np.float64)
 
-    def launch_eef_terms(self, state, out: wp.array) -> None:
-        """The eef terms [W, 18] of ``state`` (body poses and velocities) into ``out``; differentiable."""
+    def launch_eef_terms(self, state, out: wp.array, believed: bool = False) -> None:
+        """The eef terms [W, 18] of ``state`` (body poses and velocities) into ``out``, against the true
+        grasping posture (or the ``believed`` one); differentiable."""
+        targets = self._believed_targets if believed else self._targets
         wp.launch(
             _eef_state,
             dim=(self.num_worlds, N_POINTS),
-            inputs=[state.body_q, state.body_qd, self.model.body_com, self._hand_wp, self._points_wp, self._targets],
+            inputs=[state.body_q, state.body_qd, self.model.body_com, self._hand_wp, self._points_wp, targets],
             outputs=[out],
             device=self.device,
         )
@@ -468,11 +489,21 @@ class World:
         newton.eval_fk(self.model, state.joint_q, state.joint_qd, state)
 
     def state(self) -> np.ndarray:
-        """x: [W, 32] = [q, qdot, eef point errors, their velocities]."""
+        """x: [W, 32] = [q, qdot, eef point errors, their velocities], against the true grasping posture."""
         q, qd = self.joint_state()
         x = np.concatenate([q, qd, self.eef_state()], axis=1)
         self._check_finite(x, "state")
         return x
+
+    def observation(self, x: np.ndarray | None = None) -> np.ndarray:
+        """o: [W, 32], the state as a policy observes it: eef terms against the *believed* grasping
+        posture (see :meth:`reset`). ``x``, the current state if already computed, is returned as it is
+        when no world is misled."""
+        if not self.misled:
+            return self.state() if x is None else x
+        q, qd = self.joint_state()
+        self.launch_eef_terms(self.state_0, self._eef, believed=True)
+        return np.concatenate([q, qd, self._eef.numpy().astype(np.float64)], axis=1)
 
     def object_poses(self) -> np.ndarray:
         """[W, 7] object position [m] and quaternion (x, y, z, w)."""

@@ -44,6 +44,7 @@ class BlankedImage(Controller):
     """A policy that sees only black images: what it does without its visual input."""
 
     needs_image = True
+    observes = True
 
     def __init__(self, policy: Controller):
         self.policy = policy

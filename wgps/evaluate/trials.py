@@ -70,6 +70,7 @@ def run_trials(
     rng: np.random.Generator,
     noisy: bool = False,
     pose_error: np.ndarray | None = None,
+    yaw_error: np.ndarray | None = None,
     condition_index: np.ndarray | None = None,
     recording: Path | None = None,
     render: bool = False,
@@ -80,6 +81,7 @@ def run_trials(
     Args:
         noisy: act with the controller's noise (else its mean action).
         pose_error: [W, 3] error [m] of the object position given to the grasp planner.
+        yaw_error: [W] error [rad] of the object yaw given to the grasp planner.
         condition_index: [W] condition label of each sample (default 0).
         recording: a .usda path: the first world's rollout and grasp are recorded there.
         render: render images even when the controller does not need them (the S-step does).
@@ -104,6 +106,7 @@ def run_trials(
             render=render,
             progress=progress,
             object_pose_error=pose_error,
+            yaw_error=yaw_error,
         )
         t1 = time.perf_counter()
         outcome = world.grasp()

@@ -31,6 +31,7 @@ class GaussianPolicy(Controller):
     """A :class:`PolicyNet` with a diagonal action covariance; acts on batched worlds."""
 
     needs_image = True
+    observes = True
 
     def __init__(self, net: PolicyNet, var: np.ndarray | None = None):
         self.net = net
