@@ -25,7 +25,8 @@ import numpy as np
 from wgps.controller import Controller, LinearGaussianController, StackedController
 from wgps.cost import GraspCost
 from wgps.dynamics import Dynamics, make_dynamics
-from wgps.evaluate.trials import final_eef_distance, run_trials
+from wgps.errors import WgpsError
+from wgps.evaluate.trials import TrialResult, final_eef_distance, run_trials
 from wgps.samples import Samples
 from wgps.trajopt import TrajInfo, estimate_cost, init_controller, new_step_multiplier, update
 from wgps.world import DX, World
@@ -229,7 +230,10 @@ class Algorithm:
         try:
             yield
         finally:
-            self._timings[phase] = self._timings.get(phase, 0.0) + time.perf_counter() - t0
+            self._add_time(phase, time.perf_counter() - t0)
+
+    def _add_time(self, phase: str, seconds: float) -> None:
+        self._timings[phase] = self._timings.get(phase, 0.0) + seconds
 
     def pose_errors(self, n: int) -> tuple[np.ndarray | None, np.ndarray | None]:
         """Errors of the object pose given to the planner for ``n`` training samples: positions [n, 3] [m]
@@ -245,7 +249,7 @@ class Algorithm:
 
     def draw_samples(
         self, itr: int | None, noisy: bool = True, recording_dir: Path | None = None
-    ) -> dict[str, Samples]:
+    ) -> dict[str, TrialResult]:
         """Samples of every condition, grasp outcomes included, per object (training draws believed-pose
         errors, :meth:`pose_errors`; the final evaluation, ``itr = None``, gives the true pose)."""
         from wgps.recording import recording_path
@@ -267,9 +271,9 @@ class Algorithm:
                 render=self.needs_images and itr is not None,
                 progress=self.progress and itr is not None,
             )
-            self._timings["t_sample"] = self._timings.get("t_sample", 0.0) + trials.t_rollout
-            self._timings["t_grasp"] = self._timings.get("t_grasp", 0.0) + trials.t_grasp
-            out[name] = trials.samples
+            self._add_time("t_sample", trials.t_rollout)
+            self._add_time("t_grasp", trials.t_grasp)
+            out[name] = trials
         return out
 
     def iteration(self, itr: int) -> IterationStats:
@@ -277,7 +281,7 @@ class Algorithm:
         self._timings = {
             f.name: 0.0 for f in dataclasses.fields(self.Stats) if f.name.startswith("t_") and f.name != "t_total"
         }
-        samples = Samples.concatenate(list(self.draw_samples(itr).values()))
+        samples = Samples.concatenate([trials.samples for trials in self.draw_samples(itr).values()])
         self.samples_used += samples.N
         infos, costs, grasps = [], [], []
         with self.timed("t_dynamics"):
@@ -324,13 +328,8 @@ class Algorithm:
         """Rollouts of what acts at the end (:meth:`acting_controller` with ``itr = None``) on every
         condition: grasp success and final eef distance, overall (the mean over objects) and per
         object. With ``recording_dir``, each object's first rollout is recorded to ``<dir>/<object>.usda``."""
-        per_object = {}
-        for name, s in self.draw_samples(None, noisy=noisy, recording_dir=recording_dir).items():
-            per_object[name] = {
-                "grasp_success": float(s.grasp_success.mean()),
-                "final_eef_distance_m": float(final_eef_distance(s.x).mean()),
-                "rollouts": int(s.N),
-            }
+        trials = self.draw_samples(None, noisy=noisy, recording_dir=recording_dir)
+        per_object = {name: t.summary() for name, t in trials.items()}
         return {
             "grasp_success": float(np.mean([v["grasp_success"] for v in per_object.values()])),
             "final_eef_distance_m": float(np.mean([v["final_eef_distance_m"] for v in per_object.values()])),
@@ -362,8 +361,6 @@ class Algorithm:
         }
 
     def load_state_dict(self, state: dict) -> None:
-        from wgps.errors import WgpsError
-
         saved = [Condition(o, tuple(p)) for o, p in state["conditions"]]
         if saved[: self.M] != self.conditions:
             raise WgpsError("the checkpoint's conditions differ from the config's: it belongs to another run")

@@ -64,15 +64,7 @@ class Samples:
     def take(self, index) -> Samples:
         """The samples at ``index`` (array of sample indices or a slice)."""
         pick = lambda a: None if a is None else a[index]  # noqa: E731
-        return Samples(
-            self.x[index],
-            self.u[index],
-            pick(self.obs_image),
-            pick(self.grasp_success),
-            pick(self.condition),
-            pick(self.placement),
-            pick(self.obs),
-        )
+        return Samples(*(pick(getattr(self, f.name)) for f in dataclasses.fields(Samples)))
 
     @staticmethod
     def concatenate(parts: list[Samples]) -> Samples:

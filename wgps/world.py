@@ -460,11 +460,6 @@ class World:
         qd = self.state_0.joint_qd.numpy()
         return q[self.arm_coords].astype(np.float64), qd[self.arm_dofs].astype(np.float64)
 
-    def eef_state(self) -> np.ndarray:
-        """[W, 18]: the 3 gripper points minus their targets [m], then their velocities [m/s]."""
-        self.launch_eef_terms(self.state_0, self._eef)
-        return self._eef.numpy().astype(np.float64)
-
     def launch_eef_terms(self, state, out: wp.array, believed: bool = False) -> None:
         """The eef terms [W, 18] of ``state`` (body poses and velocities) into ``out``, against the true
         grasping posture (or the ``believed`` one); differentiable."""
@@ -490,10 +485,15 @@ class World:
 
     def state(self) -> np.ndarray:
         """x: [W, 32] = [q, qdot, eef point errors, their velocities], against the true grasping posture."""
-        q, qd = self.joint_state()
-        x = np.concatenate([q, qd, self.eef_state()], axis=1)
+        x = self._joints_and_eef(believed=False)
         self._check_finite(x, "state")
         return x
+
+    def _joints_and_eef(self, believed: bool) -> np.ndarray:
+        """[W, 32]: q, qdot, the 3 gripper points minus their (true or believed) targets [m], their velocities."""
+        q, qd = self.joint_state()
+        self.launch_eef_terms(self.state_0, self._eef, believed=believed)
+        return np.concatenate([q, qd, self._eef.numpy().astype(np.float64)], axis=1)
 
     def observation(self, x: np.ndarray | None = None) -> np.ndarray:
         """o: [W, 32], the state as a policy observes it: eef terms against the *believed* grasping
@@ -501,9 +501,7 @@ class World:
         when no world is misled."""
         if not self.misled:
             return self.state() if x is None else x
-        q, qd = self.joint_state()
-        self.launch_eef_terms(self.state_0, self._eef, believed=True)
-        return np.concatenate([q, qd, self._eef.numpy().astype(np.float64)], axis=1)
+        return self._joints_and_eef(believed=True)
 
     def object_poses(self) -> np.ndarray:
         """[W, 7] object position [m] and quaternion (x, y, z, w)."""

@@ -2,7 +2,8 @@
 
 A cell is one controller variant on one object at one pose error, with its per-trial outcomes. Its key
 is a digest of the variant (a policy file's content, or the baseline's name), the world sections of
-the config, the object (a mesh file's content), the trial settings and the pose error: conditions
+the config, the object (a mesh file's content), the trial settings, the pose error and the code
+version (a changed world, planner or judgement never reuses a cell): conditions
 and pose errors are drawn from the seed and the policies act noise-free, so a cell is deterministic.
 """
 

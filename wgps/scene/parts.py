@@ -468,38 +468,14 @@ def make_set(set_name: str, seed: int, count: int) -> list[Part]:
 
 
 def write_object_usd(path: Path, mesh, mass: float, description: str, colour, custom: dict | None = None) -> None:
-    """Write ``mesh`` (trimesh, object frame) as a USD object file in the convention of tools/make_objects.py."""
-    from pxr import Gf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
+    """Write ``mesh`` (trimesh, object frame) as a USD object file in the catalogue's convention, with
+    ``custom`` as ``wgps:*`` customData."""
+    from wgps.scene.object_usd import define_mesh, new_object_stage
 
-    stage = Usd.Stage.CreateInMemory()
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    UsdPhysics.SetStageKilogramsPerUnit(stage, 1.0)
-    obj = UsdGeom.Xform.Define(stage, "/Object").GetPrim()
-    stage.SetDefaultPrim(obj)
-    UsdPhysics.RigidBodyAPI.Apply(obj)
-    UsdPhysics.MassAPI.Apply(obj).CreateMassAttr(float(mass))
-    obj.SetCustomDataByKey("wgps:description", description)
+    stage, obj = new_object_stage(description, mass)
     for key, value in (custom or {}).items():
         obj.SetCustomDataByKey(f"wgps:{key}", value)
-    material = UsdShade.Material.Define(stage, "/Object/PhysicsMaterial")
-    phys = UsdPhysics.MaterialAPI.Apply(material.GetPrim())
-    phys.CreateStaticFrictionAttr(1.0)
-    phys.CreateDynamicFrictionAttr(1.0)
-    phys.CreateRestitutionAttr(0.0)
-
-    geom = UsdGeom.Mesh.Define(stage, "/Object/geom")
-    geom.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(mesh.vertices, dtype=np.float32)))
-    geom.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(mesh.faces), 3, dtype=np.int32)))
-    geom.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(np.ascontiguousarray(mesh.faces.ravel(), dtype=np.int32)))
-    geom.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-    prim = geom.GetPrim()
-    UsdPhysics.CollisionAPI.Apply(prim)
-    geom.CreateDisplayColorAttr(Vt.Vec3fArray([Gf.Vec3f(*colour)]))
-    UsdShade.MaterialBindingAPI.Apply(prim).Bind(material, UsdShade.Tokens.weakerThanDescendants, "physics")
-    geom.CreateExtentAttr(UsdGeom.Boundable.ComputeExtentFromPlugins(geom, Usd.TimeCode.Default()))
-    # The collider is the convex hull (bores and pockets filled in): parts are grasped from outside.
-    UsdPhysics.MeshCollisionAPI.Apply(prim).CreateApproximationAttr(UsdPhysics.Tokens.convexHull)
+    define_mesh(stage, mesh, colour)
     path.parent.mkdir(parents=True, exist_ok=True)
     stage.GetRootLayer().Export(str(path))
 
