@@ -130,6 +130,7 @@ def test_every_literal_choice_loads():
     literals = [(key, typ) for key, typ in _leaves(WorldConfig) if typing.get_origin(typ) is typing.Literal]
     assert {key for key, _ in literals} == {
         "sim.solver",
+        "grasp.solver",
         "dynamics.kind",
         "dynamics.analytic_mode",
         "cost.lqr_hessian",

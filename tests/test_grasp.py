@@ -19,9 +19,41 @@ def test_scripted_grasp_holds(name):
     world = make_world(2, f"scene.object={name}", "scene.conditions=[[0.0, 0.0, 0.0], [0.03, -0.03, 0.7]]")
     out = scripted_grasp(world)
     assert out.success.all(), f"{name}: lift {out.lift}, offset {out.offset}, slip {out.slip}"
-    assert (out.slip < 0.04).all()
+    # MuJoCo's friction cones hold without creep (Featherstone's routine let these slip 5 to 30 mm).
+    assert (out.slip < 0.005).all(), f"{name}: slip {out.slip}"
     # ... and held where the routine brought it back to: the arm's initial configuration.
     assert np.abs(world.joint_state()[0] - world.initial_q).max() < 0.05
+
+
+@pytest.mark.slow
+def test_featherstone_grasp_routine_still_holds():
+    """The episode's own solver remains a choice for the routine (grasp.solver), creep and all."""
+    world = make_world(2, "scene.object=cube", "grasp.solver=featherstone")
+    out = scripted_grasp(world)
+    assert out.success.all(), f"lift {out.lift}, offset {out.offset}, slip {out.slip}"
+    assert (out.slip < 0.04).all()
+
+
+def test_mujoco_routine_maps_the_newton_state():
+    """Newton -> MuJoCo puts every body where Newton has it; MuJoCo -> Newton gives the state back."""
+    from wgps.grasp.mujoco_routine import MujocoGraspRoutine
+
+    world = make_world(2, "scene.object=duck")
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        world.step(rng.normal(scale=2.0, size=(2, 7)))
+    q0, qd0 = world.state_0.joint_q.numpy().copy(), world.state_0.joint_qd.numpy().copy()
+    routine = MujocoGraspRoutine(world, substeps=8, timeconst=0.01)
+    routine.load(world)
+    body_q = world.state_0.body_q.numpy().reshape(2, -1, 7)
+    for w in range(2):
+        poses = routine.body_poses(w)
+        np.testing.assert_allclose(poses[:, :3], body_q[w, :, :3], atol=1e-6)
+        # q and -q are one rotation
+        np.testing.assert_allclose(np.abs(np.sum(poses[:, 3:] * body_q[w, :, 3:], axis=1)), 1.0, atol=1e-6)
+    routine.store(world)
+    np.testing.assert_allclose(world.state_0.joint_q.numpy(), q0, atol=1e-6)
+    np.testing.assert_allclose(world.state_0.joint_qd.numpy(), qd0, atol=1e-5)
 
 
 def test_box_grasp_closes_across_faces():

@@ -28,6 +28,7 @@ from wgps.dynamics import Dynamics, make_dynamics
 from wgps.errors import WgpsError
 from wgps.evaluate.trials import TrialResult, final_eef_distance, run_trials
 from wgps.samples import Samples
+from wgps.scene.parts import expand_objects
 from wgps.trajopt import TrajInfo, estimate_cost, init_controller, new_step_multiplier, update
 from wgps.world import DX, World
 
@@ -119,7 +120,8 @@ def adjusted_step_mult(
 class Algorithm:
     """Conditions, their C-step state and its checkpoint, the per-condition loop and evaluation.
 
-    The initial conditions are ``algorithm.objects`` (or ``scene.object``) x ``scene.conditions``;
+    The initial conditions are ``algorithm.objects`` (part sets expanded to their parts,
+    :func:`~wgps.scene.parts.expand_objects`; empty: ``scene.object``) x ``scene.conditions``;
     :meth:`add_condition` adds one more. Each condition gets ``samples_per_condition`` samples
     split between the objects (at least 2).
     """
@@ -133,7 +135,7 @@ class Algorithm:
         a = cfg.algorithm
         self.T = cfg.sim.horizon
         self.progress = progress
-        objects = list(a.objects) or [cfg.scene.object]
+        objects = expand_objects(a.objects) or [cfg.scene.object]
         self.N = max(2, math.ceil(a.samples_per_condition / len(objects)))
         self.cost = GraspCost(cfg.cost)
         self.conditions: list[Condition] = []

@@ -98,7 +98,7 @@ class SimConfig:
     device: str = "cpu"
     """Warp device: "cpu", "cuda" or "cuda:N"."""
     solver: Literal["featherstone"] = "featherstone"
-    """Physics solver of the episode and the grasp ("featherstone"; differentiable)."""
+    """Physics solver of the episode ("featherstone"; differentiable); the grasp routine's is grasp.solver."""
     control_hz: Annotated[float, Range(gt=0)] = 40.0
     """Control rate [Hz]: one torque command per control step."""
     horizon: Annotated[int, Range(ge=2)] = 100
@@ -108,7 +108,7 @@ class SimConfig:
     collide_every: Annotated[int, Range(ge=1)] = 1
     """Run collision detection every this many episode substeps (the grasp phase always runs it every substep)."""
     grasp_substeps: Annotated[int, Range(ge=1)] = 64
-    """Physics substeps per control step while closing, lifting and returning (contact-rich)."""
+    """Physics substeps per control step while closing, lifting and returning on Featherstone (grasp.solver)."""
     armature: Annotated[float, Range(ge=0)] = 0.1
     """Rotor inertia added to each arm joint [kg m^2] (stabilises Featherstone; Baxter's motors have it)."""
     finger_armature: Annotated[float, Range(ge=0)] = 0.05
@@ -120,7 +120,7 @@ class SimConfig:
     contact_kd: Annotated[float, Range(ge=0)] = 1.0
     """Contact normal damping [N s/m]."""
     contact_kf: Annotated[float, Range(ge=0)] = 60.0
-    """Contact tangential (viscous) friction coefficient [N s/m] of the grasp phase; the lever on slip
+    """Contact tangential (viscous) friction coefficient [N s/m] of the grasp phase on Featherstone; the lever on slip
     (STACK_NOTES). Stable while (contacts x kf x dt_substep / object mass) stays below ~1."""
     episode_contact_kf: Annotated[float, Range(ge=0)] = 5.0
     """The same during the episode, whose coarser substeps need a smaller kf for an object resting on the table."""
@@ -148,6 +148,13 @@ class GripperConfig:
 class GraspConfig:
     """The grasp routine run after an episode, and its success check."""
 
+    solver: Literal["mujoco", "featherstone"] = "mujoco"
+    """Solver of the grasp routine, which is never differentiated: "mujoco" (MuJoCo's Coulomb friction
+    cones hold a part without creep) or "featherstone" (the episode's solver; its friction creeps)."""
+    mujoco_substeps: Annotated[int, Range(ge=1)] = 8
+    """Physics substeps per control step of the grasp routine on MuJoCo (Featherstone's: sim.grasp_substeps)."""
+    mujoco_timeconst: Annotated[float, Range(gt=0)] = 0.01
+    """MuJoCo's contact time constant [s] (solref, critically damped); at least two substeps."""
     close_steps: Annotated[int, Range(ge=1)] = 16
     """Control steps to close the fingers."""
     return_steps: Annotated[int, Range(ge=1)] = 40
@@ -263,7 +270,8 @@ class AlgorithmConfig:
     frozen_conv_iterations: Annotated[int, Range(ge=0)] = 15
     """MDGPS: the first iterations train the policy with the conv layers frozen (motor-skill pre-training)."""
     objects: list[str] = field(default_factory=list)
-    """MDGPS training objects (catalogue names or mesh paths); empty: scene.object. Samples split evenly."""
+    """MDGPS training objects (catalogue names, mesh paths, part sets "parts-dev"/"parts-test"); empty:
+    scene.object. Samples split evenly."""
     sample_on: Literal["policy", "controllers"] = "policy"
     """MDGPS: draw samples from the "policy" (after the first iteration) or from the "controllers"."""
     samples_per_condition: Annotated[int, Range(ge=2)] = 5

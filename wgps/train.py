@@ -9,8 +9,10 @@ The run folder holds ``config.toml`` (the resolved config), ``metrics.csv`` (one
 iteration), ``metrics.png``, ``checkpoint.pkl`` (written atomically after every iteration) and
 ``result.json``; MDGPS adds ``policy.pt`` (weights, action variance, observation normalisation,
 config snapshot, code version) and ``recordings/<object>.usda`` (the final policy's rollout and
-grasp). ``--resume`` continues from the last complete iteration; a folder that holds a run of
-another config is refused.
+grasp; ``<object>`` is a catalogue name or a path's file stem). ``algorithm.objects`` takes catalogue
+names, mesh/USD paths (anywhere) and generated part sets ("parts-dev", "parts-test": every part of
+``scenes/parts/<set>``); a name that is none of these ends the run before any work. ``--resume``
+continues from the last complete iteration; a folder that holds a run of another config is refused.
 """
 
 from __future__ import annotations
@@ -228,6 +230,9 @@ def run_training(
     (also written to ``out/result.json``), or None when stopped early by ``stop_after`` iterations."""
     from tqdm import tqdm
 
+    from wgps.scene.parts import expand_objects
+
+    expand_objects(cfg.algorithm.objects)  # a wrong name fails before the run folder and the vision net
     cfg_dict = to_dict(cfg)
     folder = RunFolder(out)
     checkpoint = folder.start(cfg_dict, resume)

@@ -179,6 +179,7 @@ class World:
         self._arm_mask = wp.array(self._is_arm_articulation, dtype=bool, device=d)
         self._finger_f = 0.0
         self._episode_gains()
+        self._mujoco = None
         self.t = 0
         self.grasps: list[GraspPosture] = []
         self._camera = None
@@ -561,26 +562,31 @@ class World:
 
     def grasp(self) -> GraspOutcome:
         """Close the gripper, return the arm to its initial configuration, and judge each world."""
-        cfg, g = self.cfg.grasp, self.cfg.gripper
-        subs = self.cfg.sim.grasp_substeps
+        cfg = self.cfg.grasp
         reach = self.hand_poses()[:, :3, 3] - np.stack([t.tool_pose[:3, 3] for t in self.true_grasps])
         pushed = np.linalg.norm((self.object_poses()[:, :3] - self._object_start)[:, :2], axis=1)
         q_now, _ = self.joint_state()
-        self._set_gains(cfg.arm_kp, cfg.arm_kd, 0.0, g.finger_kd)
-        self.model.shape_material_kf.fill_(self.cfg.sim.contact_kf)
-        self._set_targets(q_now, 0.0)
-        self._finger_f = -g.grip_force
-        for _ in range(cfg.close_steps):
-            self.actuate(None)
-            self.simulate(subs)
-        self._check_finite(self.state_0.joint_q.numpy()[None], "joint positions")
-        held_0 = self._object_in_tool()
-        for k in range(cfg.return_steps + cfg.hold_steps):
-            s = min(1.0, (k + 1) / cfg.return_steps)
-            blend = 0.5 - 0.5 * math.cos(math.pi * s)
-            self._set_targets(q_now + blend * (self.initial_q - q_now), 0.0)
-            self.actuate(None)
-            self.simulate(subs)
+        # [K, W, 7] arm targets: held while closing, then a cosine blend back to the initial configuration.
+        s = np.minimum(1.0, np.arange(1, cfg.return_steps + cfg.hold_steps + 1) / cfg.return_steps)
+        blend = (0.5 - 0.5 * np.cos(np.pi * s))[:, None, None]
+        closing = np.broadcast_to(q_now, (cfg.close_steps, *q_now.shape))
+        returning = q_now + blend * (self.initial_q - q_now)
+        g = self.cfg.gripper
+        if cfg.solver == "mujoco":
+            if self._mujoco is None:
+                from wgps.grasp.mujoco_routine import MujocoGraspRoutine
+
+                self._mujoco = MujocoGraspRoutine(self, cfg.mujoco_substeps, cfg.mujoco_timeconst)
+            self._mujoco.set_gains(cfg.arm_kp, cfg.arm_kd, g.finger_kd, g.grip_force)
+            self._mujoco.load(self)
+            run = self._grasp_on_mujoco
+        else:
+            self._set_gains(cfg.arm_kp, cfg.arm_kd, 0.0, g.finger_kd)
+            self.model.shape_material_kf.fill_(self.cfg.sim.contact_kf)
+            self._finger_f = -g.grip_force
+            run = self._grasp_on_featherstone
+        held_0 = run(closing)
+        run(returning)
         self._check_finite(self.state_0.joint_q.numpy()[None], "joint positions")
         held_1 = self._object_in_tool()
         lift = self._object_bottom() - self.task.table_top_z
@@ -610,6 +616,28 @@ class World:
             closed_offset=closed_offset,
             reason=reason.astype(object),
         )
+
+    def _grasp_on_featherstone(self, arm_targets: np.ndarray) -> np.ndarray:
+        """Step the grasp routine towards ``arm_targets: [K, W, 7]`` [rad] on the episode's solver;
+        returns the object in the tool frame [W, 3] at the end."""
+        for targets in arm_targets:
+            self._set_targets(targets, 0.0)
+            self.actuate(None)
+            self.simulate(self.cfg.sim.grasp_substeps)
+        self._check_finite(self.state_0.joint_q.numpy()[None], "joint positions")
+        return self._object_in_tool()
+
+    def _grasp_on_mujoco(self, arm_targets: np.ndarray) -> np.ndarray:
+        """The same on MuJoCo (:mod:`wgps.grasp.mujoco_routine`); the Newton state follows each step
+        when recording, else at the end."""
+        routine = self._mujoco
+        for targets in arm_targets:
+            routine.step(targets)
+            if self.recorder is not None:
+                routine.store(self)
+                self.recorder.frame()
+        routine.store(self)
+        return self._object_in_tool()
 
     def _object_in_tool(self) -> np.ndarray:
         """[W, 3] object centre in the tool frame [m]."""

@@ -10,6 +10,11 @@ the planned grasping posture: no learned policy, no vision. Writes ``success.md`
 Wilson intervals) and ``success.png`` (heat map). An object the gripper cannot hold (too large,
 too flat, out of reach) is reported in its cells, not skipped.
 
+``--objects`` takes catalogue names, mesh/USD paths (anywhere) and generated part sets ("parts-dev",
+"parts-test": every part of ``scenes/parts/<set>``). Tables and recordings name an object by its
+label: a catalogue name, or a path's file stem (other characters than letters, digits, ``-`` and
+``_`` replaced by ``_``, made unique with ``_2``, ``_3``...).
+
 ``--pose-error`` gives the planner (and so the policy's target points) an object position wrong
 by each offset [m] in a random direction on the table; success against offset for each policy,
 for the same policy with its image blanked, and for the open-loop baseline, in
@@ -62,6 +67,19 @@ def _offsets(text: str) -> list[float]:
     return out
 
 
+def object_list(text: str) -> list[str]:
+    """The ``--objects`` list: its comma-separated entries, each once, part sets expanded to their parts' USD files."""
+    from wgps.scene.parts import expand_objects
+
+    objects = list(dict.fromkeys(expand_objects([o.strip() for o in text.split(",") if o.strip()])))
+    if not objects:
+        raise WgpsError(
+            "--objects names no object: give catalogue names, mesh paths or part sets (parts-dev, parts-test), "
+            "comma-separated"
+        )
+    return objects
+
+
 def _pose_errors(trials: int, offset: float, rng: np.random.Generator) -> np.ndarray:
     """[trials, 3] position errors of length ``offset`` [m] in random directions on the table."""
     angle = rng.uniform(0.0, 2 * np.pi, trials)
@@ -78,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--objects",
         default="cylinder,cube,sphere,duck,nut,mechanical_part",
-        help="comma-separated catalogue names or mesh paths",
+        help="comma-separated catalogue names, mesh/USD paths or part sets (parts-dev, parts-test)",
     )
     p.add_argument("--trials", type=int, default=10, help="random placements per object")
     p.add_argument("--seed", type=int, default=0)
@@ -95,9 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         raise WgpsError(f"--trials {args.trials}: must be >= 1")
     if not (math.isfinite(args.spread) and args.spread >= 0):
         raise WgpsError(f"--spread {args.spread}: must be a finite distance >= 0 [m]")
-    objects = [o.strip() for o in args.objects.split(",") if o.strip()]
-    if not objects:
-        raise WgpsError("--objects names no object: give catalogue names or mesh paths, comma-separated")
+    objects = object_list(args.objects)
     offsets = _offsets(args.pose_error) if args.pose_error else []
     writable_folder(args.out, "--out")
     if args.record:
@@ -109,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
     from tqdm import tqdm
 
+    from wgps.demo import output_stem
     from wgps.grasp.planner import GraspError
     from wgps.recording import recording_path
     from wgps.scene.objects import resolve_object
@@ -117,6 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     for obj in objects:  # a wrong name or a missing mesh fails before any work
         resolve_object(obj, base_cfg.scene.object_scale, base_cfg.scene.object_mass)
 
+    used: set[str] = set()
+    labels = {obj: output_stem(obj, used) for obj in objects}
     torch.set_num_threads(2)
     rng = np.random.default_rng(args.seed)
     conditions = random_conditions(args.trials, args.spread, rng)
@@ -130,18 +149,18 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     jobs = len(objects) * len(variants) + len(offsets) * (2 * len(policies) + (0 if args.no_baseline else 1))
     bar = tqdm(total=jobs, desc="evaluating", unit="run")
-    for obj in objects:
+    for obj, label in labels.items():
         ocfg = dataclasses.replace(base_cfg, scene=dataclasses.replace(base_cfg.scene, object=obj))
         trials = ObjectTrials(ocfg, conditions, cache, trial_settings, rng)
         try:
             for name, pol, digest in variants:
-                rec = recording_path(args.record, name, obj) if args.record else None
+                rec = recording_path(args.record, name, label) if args.record else None
                 try:
                     per_trial = trials.measure(name, digest, pol, None, recorder_path=rec)
                     rows.append(
                         {
                             "policy": name,
-                            "object": obj,
+                            "object": label,
                             "successes": sum(t["success"] for t in per_trial),
                             "trials": args.trials,
                             "note": "",
@@ -152,14 +171,14 @@ def main(argv: list[str] | None = None) -> int:
                     raise
                 except WgpsError as exc:
                     rows.append(
-                        {"policy": name, "object": obj, "successes": 0, "trials": 0, "note": f"cannot run: {exc}"}
+                        {"policy": name, "object": label, "successes": 0, "trials": 0, "note": f"cannot run: {exc}"}
                     )
                 bar.update(1)
         except GraspError as exc:
-            done = sum(r["object"] == obj for r in rows)
-            rows = [r for r in rows if r["object"] != obj]
+            done = sum(r["object"] == label for r in rows)
+            rows = [r for r in rows if r["object"] != label]
             rows += [
-                {"policy": v, "object": obj, "successes": 0, "trials": 0, "note": f"cannot grasp: {exc}"}
+                {"policy": v, "object": label, "successes": 0, "trials": 0, "note": f"cannot grasp: {exc}"}
                 for v, _, _ in variants
             ]
             bar.update(len(variants) - done)
@@ -187,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     table = write_success_table(rows, args.out)
     print(table)
     if robust:
-        print(f"\nrobustness on {objects[0]}:\n" + write_robustness(robust, args.out))
+        print(f"\nrobustness on {labels[objects[0]]}:\n" + write_robustness(robust, args.out))
     print("\nwhy trials failed (per cell):\n" + write_diagnostics(rows, robust, args.out))
     meta = {
         "policies": [str(r) for r in args.policy],

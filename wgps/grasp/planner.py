@@ -2,7 +2,8 @@
 
 The mesh is approximated by a cylinder, a box or a sphere (:mod:`wgps.grasp.primitives`), and the
 posture is the primitive's: always a top-down approach, the grasp centre over the primitive's
-centre at its mid-height (or as low as the fingertips may go above the table), closing
+centre at its mid-height (or, for a part lower than the fingers are long, as low as the fingertips
+may go: a pinch by the rim, 1 mm above the table), closing
 - for a box: across its narrower pair of vertical faces;
 - for a cylinder: across its axis (an upright one: any horizontal direction; a lying or tilted
   one: the horizontal direction perpendicular to the axis);
@@ -22,8 +23,12 @@ from wgps.errors import WgpsError
 from wgps.grasp.primitives import PrimitiveFit, fit_primitives
 from wgps.scene.robot import GripperGeometry
 
-#: Fingertip clearance above the table [m].
-TIP_CLEARANCE = 0.004
+#: Fingertip clearance above the table [m]: a pinch of a flat part needs the tips low; the grasp
+#: routine's contacts (MuJoCo) let a tip that touches the table slide on it while closing.
+TIP_CLEARANCE = 0.001
+#: Least height of the part between the fingertips and its top [m] that the pads squeeze and hold
+#: (5 mm parts lying flat: washers, plates; a flat gripper pad holds a 4 mm band).
+MIN_PINCH = 0.004
 #: Free space the open jaw needs beyond the object's width [m].
 JAW_MARGIN = 0.01
 #: Preferred closing direction in the world (Baxter's right hand at its initial pose); of the two
@@ -110,8 +115,11 @@ def plan_grasp(
     top = centre[2] + half_height
     tip_depth = gripper.mount_offset + gripper.finger_length - gripper.tool_offset
     z = max(float(centre[2]), table_top_z + TIP_CLEARANCE + tip_depth)
-    if top - (z - tip_depth) < 0.008:
-        raise GraspError(f"object is too flat to grasp: {100 * 2 * half_height:.1f} cm tall")
+    if top - (z - tip_depth) < MIN_PINCH:
+        raise GraspError(
+            f"object is too flat to grasp: {100 * 2 * half_height:.1f} cm tall, the fingertips pinch from "
+            f"{100 * (TIP_CLEARANCE + MIN_PINCH):.1f} cm"
+        )
     approach = np.array([0.0, 0.0, -1.0])
     x_axis = np.cross(closing, approach)
     pose = np.eye(4)

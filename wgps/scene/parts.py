@@ -2,7 +2,9 @@
 
 ``python tools/make_parts.py`` writes two sets into ``scenes/parts/`` (``dev/`` and ``test/``, each
 with a ``manifest.json``); :func:`part_set` lists a set's USD files by name ("parts-dev",
-"parts-test"), so ``python -m wgps.demo --objects parts-test`` runs every part of it.
+"parts-test"), and :func:`expand_objects` puts a set's parts wherever objects are listed:
+``python -m wgps.demo --objects parts-test`` and ``python -m wgps.evaluate --objects parts-test``
+run every part of it, ``algorithm.objects = ["parts-dev"]`` trains on every part of it.
 
 Families (lengths in mm; every part is drawn from its own seed, see :func:`make_part`):
 
@@ -51,6 +53,7 @@ import numpy as np
 
 from wgps.config import PROJECT_ROOT
 from wgps.errors import WgpsError
+from wgps.scene.objects import MESH_SUFFIXES, USD_SUFFIXES, ObjectError, catalogue
 
 PARTS_DIR = PROJECT_ROOT / "scenes" / "parts"
 SET_PREFIX = "parts-"
@@ -158,14 +161,28 @@ def is_part_set(name: str) -> bool:
     return name.startswith(SET_PREFIX) and "/" not in name and "." not in name
 
 
+def is_object_path(name: str) -> bool:
+    """Whether ``name`` reads as a mesh or USD file path: it has a path separator or a mesh/USD suffix."""
+    return "/" in name or "\\" in name or Path(name).suffix.lower() in MESH_SUFFIXES + USD_SUFFIXES
+
+
 def expand_objects(names: list[str]) -> list[str]:
-    """``names`` with every part-set name replaced by the paths of its USD files."""
+    """``names`` with every part-set name replaced by the paths of its USD files; catalogue names and
+    file paths (:func:`is_object_path`, anywhere, not checked here) kept as given. Any other name
+    raises an :class:`~wgps.scene.objects.ObjectError` naming it and what is accepted."""
     out: list[str] = []
     for n in names:
         if is_part_set(n):
             out.extend(str(p) for p in part_set(n))
-        else:
+        elif n in catalogue() or is_object_path(n):
             out.append(n)
+        else:
+            suffixes = ", ".join(MESH_SUFFIXES + USD_SUFFIXES)
+            raise ObjectError(
+                f"unknown object {n!r}: expected a catalogue name ({', '.join(catalogue())}), a generated part set "
+                f"({', '.join(part_sets()) or 'none; make them with python tools/make_parts.py'}) "
+                f"or a mesh/USD file path ({suffixes})"
+            )
     return out
 
 
