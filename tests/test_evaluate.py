@@ -240,3 +240,17 @@ def test_evaluate_missing_inputs_are_one_line(untrained_policy, tmp_path):
         *TINY,
     )
     assert r.returncode == 2 and "missing.stl" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.slow
+def test_planner_alone_grasps_a_part_without_any_policy(tmp_path):
+    """No --policy: the open-loop planner on the default world, here the full episode on a generated nut."""
+    out = tmp_path / "planner"
+    r = evaluate("--objects", "scenes/parts/test/test_nut_1.usda", "--trials", "2", "--out", str(out))
+    assert r.returncode == 0, r.stderr[-3000:]
+    lines = (out / "trials.csv").read_text().splitlines()
+    assert len(lines) == 3 and all(",held," in line for line in lines[1:]), lines
+    r = evaluate("--objects", "cube", "--no-baseline", "--out", str(tmp_path / "none"))
+    assert r.returncode != 0 and r.stderr.strip().splitlines() == [
+        "error: nothing to evaluate: give --policy, or leave out --no-baseline to evaluate the planner"
+    ]

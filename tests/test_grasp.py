@@ -99,3 +99,23 @@ def test_primitive_fit_recovers_known_primitives():
     g = plan_grasp(lying, np.eye(4), 0.0, GripperGeometry())
     assert g.primitive.kind == "cylinder" and abs(g.tool_pose[:3, 1] @ [1.0, 0.0, 0.0]) < 1e-3
     assert g.width == pytest.approx(0.06, abs=1e-3)
+
+
+def test_flat_parts_are_pinched_low_and_too_thin_ones_named():
+    """A 6 mm plate gets a fingertip pinch 1 mm above the table; a 4 mm one is too flat, with the limit."""
+    import trimesh
+
+    from wgps.grasp.planner import MIN_PINCH, TIP_CLEARANCE
+
+    gripper = GripperGeometry()
+    tip_depth = gripper.mount_offset + gripper.finger_length - gripper.tool_offset
+    pose = np.eye(4)
+    pose[:3, 3] = [0.7, -0.3, 0.75]
+    plate = trimesh.creation.box(extents=(0.03, 0.05, 0.006))
+    plate.apply_translation([0, 0, 0.003])
+    posture = plan_grasp(plate, pose, 0.75, gripper)
+    assert posture.height == pytest.approx(TIP_CLEARANCE + tip_depth)
+    thin = trimesh.creation.box(extents=(0.03, 0.05, TIP_CLEARANCE + MIN_PINCH - 0.001))
+    thin.apply_translation([0, 0, thin.extents[2] / 2])
+    with pytest.raises(GraspError, match="too flat to grasp: 0.4 cm tall, the fingertips pinch from 0.5 cm"):
+        plan_grasp(thin, pose, 0.75, gripper)

@@ -146,3 +146,41 @@ def test_demo_tabulates_graspable_and_ungraspable_parts(tmp_path):
     table = (out / "grasps.md").read_text()
     assert "| test_nut_1 | nut |" in table and "too large for the gripper" in table
     assert (out / "view_test_nut_1.png").is_file() and not (out / "view_crate_30cm.png").exists()
+
+
+def _test_part(stem: str) -> Path:
+    return next(p for p in parts.part_set("parts-test") if p.stem == stem)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stem", ["test_washer_0", "test_bolt_1", "test_bracket_1"])
+def test_flat_small_and_light_parts_are_pinched_and_held(stem):
+    """A 7 mm washer lying flat, a 10 mm x 22 g bolt lying down and a 22 g bracket: pinched by the
+    fingertips 1 mm above the table, lifted and held without slip (MuJoCo's grasp routine)."""
+    from conftest import make_world
+
+    from wgps.grasp.scripted import scripted_grasp
+
+    world = make_world(2, f"scene.object={_test_part(stem)}", "scene.conditions=[[0.0, 0.0, 0.0], [0.03, -0.04, 1.1]]")
+    out = scripted_grasp(world)
+    assert out.success.all(), f"{stem}: reasons {out.reason}, lift {out.lift}, slip {out.slip}"
+    assert (out.slip < 0.005).all(), f"{stem}: slip {out.slip}"
+
+
+@pytest.mark.slow
+def test_light_flat_part_rests_through_an_episode():
+    """The bracket (76 g, many contact points) stays where it was put over the 100-step episode; with
+    the robot's contact stiffness on the object (1e4 N/m instead of 2e4 N/m per kg) it was launched."""
+    from conftest import make_world
+
+    from wgps.transforms import matrix_from_quat
+
+    world = make_world(3, f"scene.object={_test_part('test_bracket_0')}")
+    start = world.object_poses().copy()
+    for _ in range(world.cfg.sim.horizon):
+        world.step(np.zeros((3, 7)))
+    end = world.object_poses()
+    assert np.linalg.norm(end[:, :3] - start[:, :3], axis=1).max() < 0.005
+    for a, b in zip(start, end):
+        cos_tilt = (np.trace(matrix_from_quat(a[3:]).T @ matrix_from_quat(b[3:])) - 1) / 2
+        assert np.degrees(np.arccos(np.clip(cos_tilt, -1, 1))) < 3.0

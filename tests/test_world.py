@@ -57,14 +57,14 @@ def test_gravity_compensation_holds_and_gravity_pulls():
     free = make_world(1, "sim.gravity_compensation=false")
     free.reset()
     z0 = free.hand_poses()[0, 2, 3]
-    for _ in range(10):
-        x = free.step(np.zeros((1, 7)))
+    xs = [free.step(np.zeros((1, 7))) for _ in range(10)]
     drop = z0 - free.hand_poses()[0, 2, 3]
     # 0.25 s of falling with joint damping and limits: the hand drops, but by less than free fall.
     assert 0.005 < drop < 0.5 * 9.81 * 0.25**2
-    assert np.isfinite(x).all() and np.abs(x[0, 7:14]).max() > 0.05
-    # The eef velocity rows agree with the finite difference of the eef position rows.
-    x1 = free.step(np.zeros((1, 7)))
+    assert np.isfinite(xs[-1]).all() and np.abs(xs[-1][0, 7:14]).max() > 0.05
+    # The eef velocity rows agree with the finite difference of the eef position rows, while the arm
+    # still falls freely (from step 8 it hits the table and the velocity jumps within a step).
+    x, x1 = xs[3], xs[4]
     fd = (x1[0, 14:23] - x[0, 14:23]) / free.dt
     assert np.abs(fd - 0.5 * (x[0, 23:] + x1[0, 23:])).max() < 0.05 * np.abs(fd).max() + 1e-3
 

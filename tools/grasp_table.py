@@ -92,9 +92,10 @@ def parse_levers(text: str) -> dict[str, list[str]]:
         if not item:
             continue
         name, sep, body = item.partition(":")
+        name = name.strip()
         if sep:
             overrides = [o.strip() for o in body.split("+") if o.strip()]
-            if not name.strip() or not overrides:
+            if not name or not overrides:
                 raise ConfigError(f"lever {item!r} must look like NAME:section.key=value[+section.key=value...]")
         elif name in BUILTIN_LEVERS:
             overrides = BUILTIN_LEVERS[name]
@@ -104,7 +105,7 @@ def parse_levers(text: str) -> dict[str, list[str]]:
             )
         if name in levers:
             raise ConfigError(f"lever {name!r} is given twice")
-        levers[name.strip()] = overrides
+        levers[name] = overrides
     if not levers:
         raise ConfigError("--levers is empty")
     return levers
@@ -219,7 +220,7 @@ def lever_table(rows: list[dict], placements: int) -> list[str]:
     return lines
 
 
-def family_table(rows: list[dict]) -> list[str]:
+def family_table(rows: list[dict], levers: list[str]) -> list[str]:
     """Per lever and family: parts, those that ran, trials, held, rate [95% Wilson interval], slip mean [mm]
     (over every trial of the parts that ran)."""
     from wgps.evaluate.reports import wilson
@@ -231,7 +232,7 @@ def family_table(rows: list[dict]) -> list[str]:
         "| lever | family | parts | ran | trials | held | rate [95% CI] | slip mean [mm] |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for (lever, family), group in groups.items():
+    for (lever, family), group in sorted(groups.items(), key=lambda kv: (levers.index(kv[0][0]), kv[0][1])):
         ran = [r for r in group if r["trials"]]
         trials = sum(r["trials"] for r in ran)
         held = sum(r["success"] for r in ran)
@@ -249,7 +250,7 @@ def markdown(rows: list[dict], levers: list[str], placements: int, spread: float
     lines = [f"# Grasp table: {placements} placements per object, spread {1000 * spread:.0f} mm, any yaw"]
     for lever in levers:
         lines += ["", f"## {lever}", "", *lever_table([r for r in rows if r["lever"] == lever], placements)]
-    lines += ["", "## Per family", "", *family_table(rows)]
+    lines += ["", "## Per family", "", *family_table(rows, levers)]
     return "\n".join(lines)
 
 

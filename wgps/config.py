@@ -116,7 +116,10 @@ class SimConfig:
     use_tile_gemm: bool = True
     """Featherstone's tiled solve (~3x faster for many worlds)."""
     contact_ke: Annotated[float, Range(gt=0)] = 1.0e4
-    """Contact normal stiffness [N/m]."""
+    """Contact normal stiffness of the robot's shapes [N/m] (a pair's stiffness is the mean of its two shapes')."""
+    object_contact_ke_per_kg: Annotated[float, Range(gt=0)] = 2.0e4
+    """Contact normal stiffness of the object and the table per kg of the object's mass [N/m/kg]: one contact
+    frequency for every part, so light parts resting on many contact points stay stable (contact_ke: the robot's)."""
     contact_kd: Annotated[float, Range(ge=0)] = 1.0
     """Contact normal damping [N s/m]."""
     contact_kf: Annotated[float, Range(ge=0)] = 60.0

@@ -208,12 +208,18 @@ class World:
         )
         n_robot_shapes = b.shape_count
         result = b.add_usd(task.stage, ignore_paths=["/World/Robot", "/World/Camera", "/World/Light"])
-        # Solver contact parameters come from the config, friction from the USD materials.
+        # Solver contact parameters come from the config, friction from the USD materials. The object and
+        # the table (whose only partner is the object) get a stiffness proportional to the object's mass:
+        # one contact frequency for every part, so a light part resting on tens of contact points keeps
+        # within the explicit solver's limit (dt_sub * sqrt(N ke / m) < 2).
+        obj_body = result["path_body_map"].get(OBJECT_PRIM)
+        object_ke = cfg.sim.object_contact_ke_per_kg * b.body_mass[obj_body] if obj_body is not None else None
         for i in range(b.shape_count):
-            b.shape_material_ke[i] = cfg.sim.contact_ke
+            robot = i < n_robot_shapes
+            b.shape_material_ke[i] = cfg.sim.contact_ke if robot or object_ke is None else object_ke
             b.shape_material_kd[i] = cfg.sim.contact_kd
             b.shape_material_kf[i] = cfg.sim.contact_kf
-            if i < n_robot_shapes:
+            if robot:
                 b.shape_material_mu[i] = cfg.sim.contact_mu
         return b, result, self.robot
 

@@ -11,27 +11,54 @@ PLANNER = "open-loop planner"
 
 
 class OpenLoopPlanner(Controller):
-    """Joint PD along a minimum-jerk path from the initial pose to the IK solution of each world's
-    planned grasping posture (then a hold): the grasp planner alone, no learned policy, no vision.
+    """Joint PD along a minimum-jerk path from the initial pose to a pre-grasp pose ``approach`` m
+    above each world's planned grasping posture, then straight down the approach axis to it (then a
+    hold): the grasp planner alone, no learned policy, no vision. The vertical last leg keeps the open
+    fingers from sweeping into the part on the way (a joint-space path straight to the grasp swung
+    them into tall and wide parts, and pushed them away).
 
     Args:
-        reach_fraction: share of the episode the path takes to reach the goal.
+        reach_fraction: share of the episode the path takes to reach the grasp.
+        approach: height of the pre-grasp pose above the grasp [m], along the tool's approach axis.
+        descent_fraction: share of the path spent on the last, vertical leg.
         omega: natural frequency [rad/s] of the PD (gains from the arm's diagonal inertia).
     """
 
-    def __init__(self, reach_fraction: float = 0.6, omega: float = 8.0):
-        self.reach_fraction, self.omega = reach_fraction, omega
+    def __init__(
+        self, reach_fraction: float = 0.6, approach: float = 0.06, descent_fraction: float = 0.35, omega: float = 8.0
+    ):
+        self.reach_fraction, self.approach, self.descent_fraction = reach_fraction, approach, descent_fraction
+        self.omega = omega
         self.q_ref = None  # [W, T, 7] the path, planned in begin()
 
     def begin(self, world) -> None:
         from wgps.ik import solve_tool_ik
 
         q0, T = world.initial_q, world.cfg.sim.horizon
-        q_goal = solve_tool_ik(world, np.stack([g.tool_pose for g in world.grasps]))
+        goals = np.stack([g.tool_pose for g in world.grasps])  # [W, 4, 4]
+        # Waypoints on the approach axis (tool z points down, into the part), each IK from the last.
+        n_legs = 4
+        heights = self.approach * (1.0 - np.arange(n_legs + 1) / n_legs)  # [n_legs + 1] m above the grasp
+        waypoints, q_prev = [], None
+        for h in heights:
+            poses = goals.copy()
+            poses[:, :3, 3] -= h * goals[:, :3, 2]
+            q_prev = solve_tool_ik(world, poses, q_init=q_prev)
+            waypoints.append(q_prev)
+        path = np.stack([np.broadcast_to(q0, waypoints[0].shape), *waypoints], axis=1)  # [W, n_legs + 2, 7]
+        # Path parameter per step: minimum jerk to the pre-grasp, then linear in height down to the grasp.
+        reach = max(1.0, self.reach_fraction * T)
+        s = np.clip(np.arange(T) / reach, 0.0, 1.0)
+        first = 1.0 - self.descent_fraction
+        u = np.where(s < first, s / first, 1.0)
+        blend = 10 * u**3 - 15 * u**4 + 6 * u**5
+        down = np.clip((s - first) / self.descent_fraction, 0.0, 1.0) * n_legs  # [T] legs done below the pre-grasp
+        leg = np.minimum(down.astype(int), n_legs - 1)
+        frac = (down - leg)[None, :, None]
+        descent = path[:, 1 + leg] + frac * (path[:, 2 + leg] - path[:, 1 + leg])
+        approach = path[:, :1] + blend[None, :, None] * (path[:, 1:2] - path[:, :1])
+        self.q_ref = np.where((s < first)[None, :, None], approach, descent)
         inertia = np.diag(world.mass_matrix()[0])
-        s = np.clip(np.arange(T) / max(1.0, self.reach_fraction * T), 0.0, 1.0)
-        blend = 10 * s**3 - 15 * s**4 + 6 * s**5  # [T]
-        self.q_ref = q0[None, None] + blend[None, :, None] * (q_goal - q0)[:, None]
         self.kp, self.kd = inertia * self.omega**2, 2.0 * self.omega * inertia
 
     def act(

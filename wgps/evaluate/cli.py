@@ -1,5 +1,8 @@
 """Evaluate trained policies on objects: ``python -m wgps.evaluate --policy RUN_DIR [--policy RUN_DIR ...]``.
 
+Without ``--policy`` the open-loop planner alone is evaluated (``python -m wgps.evaluate --objects
+parts-test``): how well the world and the planner grasp a set of parts before any training.
+
     python -m wgps.evaluate --policy runs/mdgps_cylinder --objects cylinder,cube,sphere,duck,nut,mechanical_part \\
         --trials 10 [--seed 0] [--out runs/evaluate] [--record DIR] [--pose-error 0,0.01,0.02,0.03,0.05]
 
@@ -91,7 +94,11 @@ def main(argv: list[str] | None = None) -> int:
     argv, overrides = split_cli_overrides(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument(
-        "--policy", type=Path, action="append", required=True, help="training run folder (or its policy.pt); repeatable"
+        "--policy",
+        type=Path,
+        action="append",
+        default=[],
+        help="training run folder (or its policy.pt); repeatable; none: the open-loop planner alone",
     )
     p.add_argument(
         "--objects",
@@ -118,8 +125,11 @@ def main(argv: list[str] | None = None) -> int:
     writable_folder(args.out, "--out")
     if args.record:
         writable_folder(args.record, "--record")
+    if not args.policy and args.no_baseline:
+        raise WgpsError("nothing to evaluate: give --policy, or leave out --no-baseline to evaluate the planner")
     policies = [(_label(r), *load_policy(r)) for r in args.policy]
-    base_cfg = policies[0][2]
+    # The world of the first policy's training; the planner alone runs on the default world.
+    base_cfg = policies[0][2] if policies else WorldConfig().validate()
     if overrides:
         base_cfg = from_dict(WorldConfig, apply_overrides(to_dict(base_cfg), overrides)).validate()
     import torch
