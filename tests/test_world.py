@@ -126,14 +126,21 @@ def test_bad_torques_and_nan(cylinder_world):
     + [pytest.param(n, marks=pytest.mark.slow) for n in ["cube", "sphere", "duck", "nut", "mechanical_part"]],
 )
 def test_objects_rest_on_the_table(name):
-    """At the episode's substeps and friction, an untouched object stays put (no contact chatter)."""
+    """At the episode's substeps and friction, an untouched object settles and stays put (no contact
+    chatter, which keeps a part moving or launches it). The 60 g duck settles by 9.6 degrees within the
+    first 10 steps at the object's per-kg contact stiffness (under 5 degrees at 1e4 N/m), then stays."""
     w = make_world(1, f"scene.object={name}")
     p0 = w.object_poses()[0]
     for _ in range(40):
         w.step(np.zeros((1, 7)))
     p1 = w.object_poses()[0]
+    for _ in range(40):
+        w.step(np.zeros((1, 7)))
+    p2 = w.object_poses()[0]
     assert np.linalg.norm(p1[:3] - p0[:3]) < 3e-3
-    assert abs(p1[3:] @ p0[3:]) > np.cos(np.radians(5.0) / 2)  # turned by less than 5 degrees
+    assert abs(p1[3:] @ p0[3:]) > np.cos(np.radians(12.0) / 2)  # turned by less than 12 degrees
+    assert np.linalg.norm(p2[:3] - p1[:3]) < 1e-3  # and settled: still over the next second
+    assert abs(p2[3:] @ p1[3:]) > np.cos(np.radians(1.0) / 2)
 
 
 @pytest.mark.slow

@@ -16,10 +16,10 @@ Per object and lever it measures:
 
 * the rest check: an episode of ``sim.horizon`` control steps with zero arm torque (the arm held by
   gravity compensation, fingers open); per world the object's horizontal drift [mm], its height change
-  [mm] and its tilt [deg] (the rotation angle between its initial and final orientation, yaw included).
-  A world is "launched" when the object rose more than 10 mm or drifted more than 20 mm, "tumbled" when
-  it tilted more than 10 deg. The check does not depend on the grasp section, so levers differing only
-  there share one check.
+  [mm], its tilt [deg] (how far its rotation since the start tips the vertical) and its turn [deg] (the
+  whole rotation angle, yaw on the table included). A world is "launched" when the object rose more than
+  10 mm or drifted more than 20 mm, "tumbled" when it tilted more than 10 deg (a spin in place is not). The
+  check does not depend on the grasp section, so levers differing only there share one check.
 * the scripted grasp (as :func:`wgps.grasp.scripted.scripted_grasp`: reset, IK to the planned grasping
   posture, grasp): held k/P, slip mean and max [mm] over all P trials, the smallest lift [mm], the
   outcome reasons counted, and the wall time [s] of ``World.grasp`` alone (close, return, judge; on
@@ -51,6 +51,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from wgps.config import ConfigError, WorldConfig, load_config, split_cli_overrides, to_dict
 from wgps.errors import SimulationError, WgpsError, cli_main
 from wgps.files import atomic_write, writable_folder
+from wgps.transforms import matrix_from_quat
 
 BUILTIN_LEVERS = {
     "mujoco": ["grasp.solver=mujoco"],
@@ -73,6 +74,7 @@ COLUMNS = [
     "rest_dz_mm_max",
     "rest_tilt_deg_mean",
     "rest_tilt_deg_max",
+    "rest_turn_deg_max",
     "launched",
     "tumbled",
     "rest_note",
@@ -122,8 +124,11 @@ def rest_check(world, conditions: np.ndarray) -> dict:
     end = world.object_poses()
     drift_mm = 1000 * np.linalg.norm(end[:, :2] - start[:, :2], axis=1)
     dz_mm = 1000 * (end[:, 2] - start[:, 2])
-    cos_half = np.clip(np.abs(np.sum(end[:, 3:] * start[:, 3:], axis=1)), 0.0, 1.0)
-    tilt_deg = np.degrees(2 * np.arccos(cos_half))
+    # Tilt: how far the rotation since the start tips the vertical (a yaw on the table is not a tumble);
+    # turn: the whole rotation angle, yaw included.
+    rot = np.stack([matrix_from_quat(b) @ matrix_from_quat(a).T for a, b in zip(start[:, 3:], end[:, 3:])])
+    tilt_deg = np.degrees(np.arccos(np.clip(rot[:, 2, 2], -1.0, 1.0)))
+    turn_deg = np.degrees(np.arccos(np.clip((np.trace(rot, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)))
     launched = (dz_mm > LAUNCH_RISE_MM) | (drift_mm > LAUNCH_DRIFT_MM)
     return {
         "rest_drift_mm_mean": float(drift_mm.mean()),
@@ -132,6 +137,7 @@ def rest_check(world, conditions: np.ndarray) -> dict:
         "rest_dz_mm_max": float(dz_mm.max()),
         "rest_tilt_deg_mean": float(tilt_deg.mean()),
         "rest_tilt_deg_max": float(tilt_deg.max()),
+        "rest_turn_deg_max": float(turn_deg.max()),
         "launched": int(launched.sum()),
         "tumbled": int((tilt_deg > TUMBLE_TILT_DEG).sum()),
     }
@@ -199,9 +205,9 @@ def _cell(v) -> str:
 
 def lever_table(rows: list[dict], placements: int) -> list[str]:
     lines = [
-        "| object | family | size [mm] | mass [g] | rest drift max [mm] | rest tilt max [deg] | rest flags | success "
-        "| slip mean [mm] | slip max [mm] | min lift [mm] | grasp [s] | reasons |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| object | family | size [mm] | mass [g] | rest drift max [mm] | rest tilt max [deg] | rest turn max [deg] "
+        "| rest flags | success | slip mean [mm] | slip max [mm] | min lift [mm] | grasp [s] | reasons |",
+        "|---" * 14 + "|",
     ]
     for r in rows:
         if r["rest_note"]:
@@ -213,7 +219,8 @@ def lever_table(rows: list[dict], placements: int) -> list[str]:
         success = f"{r['success']}/{r['trials']}" if r["trials"] else "-"
         lines.append(
             f"| {r['object']} | {r['family']} | {r['size_mm']} | {r['mass_g']} "
-            f"| {_num(r['rest_drift_mm_max'], '.1f')} | {_num(r['rest_tilt_deg_max'], '.1f')} | {_cell(flags)} "
+            f"| {_num(r['rest_drift_mm_max'], '.1f')} | {_num(r['rest_tilt_deg_max'], '.1f')} "
+            f"| {_num(r['rest_turn_deg_max'], '.1f')} | {_cell(flags)} "
             f"| {success} | {_num(r['slip_mm_mean'], '.1f')} | {_num(r['slip_mm_max'], '.1f')} "
             f"| {_num(r['lift_mm_min'], '.0f')} | {_num(r['grasp_s'], '.2f')} | {_cell(r['reasons'])} |"
         )
