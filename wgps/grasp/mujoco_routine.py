@@ -72,14 +72,11 @@ class MujocoGraspRoutine:
         m.geom_condim[:] = _CONDIM
         self.model = m
         self.substeps = substeps
-        W = world.num_worlds
-        self._W = W
         mj_body = solver.mjc_body_to_newton.numpy()[0]
         mj_joint = solver.mjc_jnt_to_newton_jnt.numpy()[0]
         self._mj_body = mj_body
         # World 0's indices: world w's Newton indices are offset by w times the per-world counts.
         obj_body = int(world.object_body[0])
-        self._obj_mj_body = int(np.flatnonzero(mj_body == obj_body)[0])
         q_start = world.model.joint_q_start.numpy()
         qd_start = world.model.joint_qd_start.numpy()
         self._hinges: list[tuple[int, int, int, int]] = []  # (mj qpos, mj dof, newton coord, newton dof)
@@ -108,7 +105,7 @@ class MujocoGraspRoutine:
         self._finger_act = np.array([act_of_joint[j] for j in finger_joints])
         self._finger_dof = np.array([m.jnt_dofadr[j] for j in finger_joints])
         self._arm_dof = np.array([m.jnt_dofadr[j] for j in arm_joints])
-        self.data = [mujoco.MjData(m) for _ in range(W)]
+        self.data = [mujoco.MjData(m) for _ in range(world.num_worlds)]
 
     def set_gains(self, arm_kp: float, arm_kd: float, finger_kd: float, grip_force: float) -> None:
         """The routine's drives: the arm position-held (kp [N m/rad], kd [N m s/rad]), the fingers
