@@ -432,3 +432,14 @@ def test_apply_overrides_on_a_full_snapshot():
         apply_overrides(to_dict(WorldConfig()), ["camera=1"])
     with pytest.raises(ConfigError, match="'seed' is not a section"):
         apply_overrides(to_dict(WorldConfig()), ["seed.x=1"])
+
+
+def test_mujoco_contact_time_constant_must_span_two_substeps():
+    with pytest.raises(ConfigError) as exc:
+        load_config(WorldConfig, None, ["grasp.mujoco_timeconst=0.005", "grasp.mujoco_substeps=8"])
+    assert str(exc.value).startswith(
+        "config keys 'grasp.mujoco_timeconst' = 0.005 and 'grasp.mujoco_substeps' = 8: the contact time constant "
+        "must be at least two substeps (0.0063 s)"
+    )
+    # the featherstone routine does not read it
+    load_config(WorldConfig, None, ["grasp.mujoco_timeconst=0.005", "grasp.solver=featherstone"])

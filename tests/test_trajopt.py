@@ -38,15 +38,20 @@ def test_lqr_equals_riccati():
     assert np.allclose(ctrl.k, 0.0, atol=1e-9)
 
 
-@pytest.mark.parametrize("step_mult", [0.1, 1.0])
-def test_kl_constraint_met(step_mult):
+def _problem_and_reference():
+    """A linear-quadratic problem (T 8, dX 4, dU 2), a random reference controller and a KL step of 0.05."""
     T, dX, dU = 8, 4, 2
     _, _, _, _, info = linear_problem(T, dX, dU, seed=1)
     rng = np.random.default_rng(2)
     ref = LinearGaussianController(
         0.1 * rng.normal(size=(T, dU, dX)), rng.normal(size=(T, dU)), np.tile(np.eye(dU), (T, 1, 1))
     )
-    cfg = TrajOptConfig(kl_step=0.05)
+    return info, ref, TrajOptConfig(kl_step=0.05)
+
+
+@pytest.mark.parametrize("step_mult", [0.1, 1.0])
+def test_kl_constraint_met(step_mult):
+    info, ref, cfg = _problem_and_reference()
     ctrl, eta, kl, eps = update(info, ref, step_mult, cfg)
     assert abs(kl - eps) < 0.1 * eps
     mu, sigma = forward(ctrl, info)
@@ -54,13 +59,7 @@ def test_kl_constraint_met(step_mult):
 
 
 def test_a_larger_kl_bound_improves_the_expected_cost_more():
-    T, dX, dU = 8, 4, 2
-    _, _, _, _, info = linear_problem(T, dX, dU, seed=1)
-    rng = np.random.default_rng(2)
-    ref = LinearGaussianController(
-        0.1 * rng.normal(size=(T, dU, dX)), rng.normal(size=(T, dU)), np.tile(np.eye(dU), (T, 1, 1))
-    )
-    cfg = TrajOptConfig(kl_step=0.05)
+    info, ref, cfg = _problem_and_reference()
     costs = [estimate_cost(ref, info)] + [estimate_cost(update(info, ref, m, cfg)[0], info) for m in (0.1, 1.0, 3.0)]
     assert costs == sorted(costs, reverse=True) and costs[-1] < 0.8 * costs[0]  # measured: 98.5, 89.0, 71.6, 58.7
 

@@ -289,16 +289,14 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--spread must be >= 0 [m], got {args.spread}")
 
     from wgps.demo import object_row
-    from wgps.scene.objects import resolve_object
-    from wgps.scene.parts import expand_objects
+    from wgps.scene.parts import check_objects, split_objects
 
     levers = parse_levers(args.levers)
     base = load_config(WorldConfig, args.config, overrides)
-    objects = expand_objects([s.strip() for s in args.objects.split(",") if s.strip()])
+    objects = split_objects(args.objects)
     if not objects:
         parser.error("--objects is empty")
-    for spec in objects:  # a wrong name or an unusable mesh file fails before any work
-        resolve_object(spec, base.scene.object_scale, base.scene.object_mass)
+    check_objects(objects, base.scene)
     for name, lever in levers.items():  # so does a bad lever override
         try:
             load_config(WorldConfig, args.config, overrides + lever)

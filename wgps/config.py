@@ -360,6 +360,14 @@ class WorldConfig:
             raise _bad("sim.device", s.device, "must be 'cpu', 'cuda' or 'cuda:N'")
         _ordered("trajopt.min_step_mult", t.min_step_mult, "trajopt.max_step_mult", t.max_step_mult)
         _ordered("trajopt.min_eta", t.min_eta, "trajopt.max_eta", t.max_eta)
+        g = self.grasp
+        mujoco_dt = 1.0 / (s.control_hz * g.mujoco_substeps)
+        if g.solver == "mujoco" and g.mujoco_timeconst < 2 * mujoco_dt:
+            raise ConfigError(
+                f"config keys 'grasp.mujoco_timeconst' = {g.mujoco_timeconst} and 'grasp.mujoco_substeps' = "
+                f"{g.mujoco_substeps}: the contact time constant must be at least two substeps "
+                f"({2 * mujoco_dt:.4f} s) ({_fix('grasp.mujoco_timeconst', 'grasp.mujoco_substeps')})"
+            )
         if self.algorithm.mode == "mdgps" and not cam.width == cam.height >= MIN_POLICY_IMAGE:
             raise ConfigError(
                 f"config keys 'camera.width' = {cam.width} and 'camera.height' = {cam.height}: algorithm.mode "

@@ -108,15 +108,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-record", action="store_true", help="skip the USD recordings")
     args = parser.parse_args(argv)
 
-    from wgps.scene.objects import resolve_object
-    from wgps.scene.parts import expand_objects
+    from wgps.scene.parts import check_objects, split_objects
 
     base = load_config(WorldConfig, args.config, overrides)
-    objects = expand_objects([s.strip() for s in args.objects.split(",") if s.strip()])
+    objects = split_objects(args.objects)
     if not objects:
         parser.error("--objects is empty")
-    for spec in objects:  # a wrong name or an unusable mesh file fails before any work
-        resolve_object(spec, base.scene.object_scale, base.scene.object_mass)
+    check_objects(objects, base.scene)
 
     import warp as wp
     from PIL import Image

@@ -8,22 +8,17 @@ import numpy as np
 import warp as wp
 
 from wgps.errors import WgpsError
-from wgps.transforms import matrix_from_quat, quat_from_matrix, to_wp_transform
+from wgps.transforms import matrix_from_quat, quat_from_matrix
 
 
 def solve_tool_ik(world, tool_poses: np.ndarray, q_init: np.ndarray | None = None, iterations: int = 60) -> np.ndarray:
     """Arm configurations ``[N, 7]`` that put the tool frame at ``tool_poses: [N, 4, 4]``.
 
-    Runs on a robot-only copy of ``world``'s arm (no objects, no contacts), one IK problem per pose.
+    Runs on ``world``'s robot-only copy of the arm (:meth:`~wgps.world.World.arm_model`), one IK problem per pose.
     Raises :class:`WgpsError` if a pose stays more than 5 mm / 3 degrees off.
     """
     n = len(tool_poses)
-    b = newton.ModelBuilder()
-    mount = world.task.robot_base @ world.robot.mount_in_base
-    b.add_urdf(world.robot.urdf_xml, xform=to_wp_transform(mount), floating=False, collapse_fixed_joints=True)
-    model = b.finalize(device=world.device)
-    names = [label.split("/")[-1] for label in b.body_label]
-    hand = names.index("right_wrist")
+    model, hand = world.arm_model()
     dof = model.joint_coord_count
     q0 = np.zeros((n, dof), dtype=np.float32)
     q0[:, :7] = world.initial_q if q_init is None else q_init

@@ -180,6 +180,7 @@ class World:
         self._finger_f = 0.0
         self._episode_gains()
         self._mujoco = None
+        self._arm_model = None
         self.t = 0
         self.grasps: list[GraspPosture] = []
         self._camera = None
@@ -564,6 +565,17 @@ class World:
             s.joint_qd.assign(qd)
             newton.eval_fk(self.model, s.joint_q, s.joint_qd, s)
 
+    def arm_model(self) -> tuple[newton.Model, int]:
+        """A robot-only copy of the arm (no object, no contacts) and its hand body's index: the model IK
+        runs on, built once per World (reading the URDF costs ~0.9 s)."""
+        if self._arm_model is None:
+            b = newton.ModelBuilder()
+            mount = self.task.robot_base @ self.robot.mount_in_base
+            b.add_urdf(self.robot.urdf_xml, xform=to_wp_transform(mount), floating=False, collapse_fixed_joints=True)
+            names = [label.split("/")[-1] for label in b.body_label]
+            self._arm_model = (b.finalize(device=self.device), names.index(HAND_BODY))
+        return self._arm_model
+
     # -- grasp -------------------------------------------------------------------------------
 
     def grasp(self) -> GraspOutcome:
@@ -592,6 +604,7 @@ class World:
             self._finger_f = -g.grip_force
             run = self._grasp_on_featherstone
         held_0 = run(closing)
+        self._check_finite(self.state_0.joint_q.numpy()[None], "joint positions")
         run(returning)
         self._check_finite(self.state_0.joint_q.numpy()[None], "joint positions")
         held_1 = self._object_in_tool()
@@ -630,7 +643,6 @@ class World:
             self._set_targets(targets, 0.0)
             self.actuate(None)
             self.simulate(self.cfg.sim.grasp_substeps)
-        self._check_finite(self.state_0.joint_q.numpy()[None], "joint positions")
         return self._object_in_tool()
 
     def _grasp_on_mujoco(self, arm_targets: np.ndarray) -> np.ndarray:

@@ -72,9 +72,9 @@ def _offsets(text: str) -> list[float]:
 
 def object_list(text: str) -> list[str]:
     """The ``--objects`` list: its comma-separated entries, each once, part sets expanded to their parts' USD files."""
-    from wgps.scene.parts import expand_objects
+    from wgps.scene.parts import split_objects
 
-    objects = list(dict.fromkeys(expand_objects([o.strip() for o in text.split(",") if o.strip()])))
+    objects = list(dict.fromkeys(split_objects(text)))
     if not objects:
         raise WgpsError(
             "--objects names no object: give catalogue names, mesh paths or part sets (parts-dev, parts-test), "
@@ -138,11 +138,10 @@ def main(argv: list[str] | None = None) -> int:
     from wgps.demo import output_stem
     from wgps.grasp.planner import GraspError
     from wgps.recording import recording_path
-    from wgps.scene.objects import resolve_object
+    from wgps.scene.parts import check_objects
     from wgps.world import random_conditions
 
-    for obj in objects:  # a wrong name or a missing mesh fails before any work
-        resolve_object(obj, base_cfg.scene.object_scale, base_cfg.scene.object_mass)
+    check_objects(objects, base_cfg.scene)
 
     used: set[str] = set()
     labels = {obj: output_stem(obj, used) for obj in objects}

@@ -37,7 +37,7 @@ class MujocoGraspRoutine:
         world: the World whose model is converted (its first world is the template; every world of a
             World holds the same task).
         substeps: physics substeps per control step.
-        timeconst: contact time constant [s] (MuJoCo's solref; at least two substeps).
+        timeconst: contact time constant [s] (MuJoCo's solref; at least two substeps, which the config checks).
     """
 
     def __init__(self, world, substeps: int, timeconst: float):
@@ -48,11 +48,6 @@ class MujocoGraspRoutine:
             raise WgpsError(f"grasp.solver = 'mujoco' needs the mujoco package ({exc})") from None
         self._mj = mujoco
         dt = world.dt / substeps
-        if timeconst < 2 * dt:
-            raise WgpsError(
-                f"grasp.mujoco_timeconst = {timeconst} s is below two substeps ({2 * dt:.4f} s): "
-                "raise it or grasp.mujoco_substeps"
-            )
         solver = SolverMuJoCo(
             world.model,
             use_mujoco_cpu=True,

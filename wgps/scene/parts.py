@@ -53,7 +53,7 @@ import numpy as np
 
 from wgps.config import PROJECT_ROOT
 from wgps.errors import WgpsError
-from wgps.scene.objects import MESH_SUFFIXES, USD_SUFFIXES, ObjectError, catalogue
+from wgps.scene.objects import MESH_SUFFIXES, USD_SUFFIXES, ObjectError, catalogue, resolve_object
 
 PARTS_DIR = PROJECT_ROOT / "scenes" / "parts"
 SET_PREFIX = "parts-"
@@ -184,6 +184,18 @@ def expand_objects(names: list[str]) -> list[str]:
                 f"or a mesh/USD file path ({suffixes})"
             )
     return out
+
+
+def split_objects(text: str) -> list[str]:
+    """A comma-separated ``--objects`` value: its non-empty entries, part sets expanded (:func:`expand_objects`)."""
+    return expand_objects([o.strip() for o in text.split(",") if o.strip()])
+
+
+def check_objects(specs: list[str], scene) -> None:
+    """Resolve every object of ``specs`` with ``scene``'s (a SceneConfig) scale and mass, so that a wrong
+    name or an unusable mesh file fails with its one-line error before any work."""
+    for spec in specs:
+        resolve_object(spec, scene.object_scale, scene.object_mass)
 
 
 def part_info(path: str | Path) -> dict | None:
