@@ -92,10 +92,13 @@ def test_shipped_configs_load():
         load_config(WorldConfig, path)
     pair = load_config(WorldConfig, PROJECT_ROOT / "configs/mdgps_cylinder_cube.toml")
     assert (
-        pair.algorithm.objects == ["cylinder", "cube"]
+        pair.algorithm.objects == ["cylinder", "cube", "parts-primitives:cylinder", "parts-primitives:box"]
         and pair.algorithm.mode == "mdgps"
         and pair.algorithm.iterations == 18
+        and pair.algorithm.placements == "random"
     )
+    with pytest.raises(ConfigError, match="'algorithm.placements' = 'random' needs algorithm.mode = 'mdgps'"):
+        load_config(WorldConfig, PROJECT_ROOT / "configs/mdgps_cylinder.toml", ["algorithm.sample_on=controllers"])
 
 
 def test_base_config_and_list_overrides(tmp_path):
@@ -136,11 +139,15 @@ def test_every_literal_choice_loads():
         "cost.lqr_hessian",
         "algorithm.mode",
         "algorithm.sample_on",
+        "algorithm.sample_split",
+        "algorithm.placements",
     }
+    needs = {"algorithm.placements=random": ["algorithm.mode=mdgps"]}  # a rule that ties fields together
     for key, typ in literals:
         for choice in typing.get_args(typ):
             section, name = key.split(".")
-            assert getattr(getattr(load_config(WorldConfig, None, [f"{key}={choice}"]), section), name) == choice
+            overrides = [f"{key}={choice}", *needs.get(f"{key}={choice}", [])]
+            assert getattr(getattr(load_config(WorldConfig, None, overrides), section), name) == choice
 
 
 def test_config_help_covers_every_field():

@@ -22,7 +22,7 @@ from wgps.scene import parts
 from wgps.scene.objects import resolve_object
 from wgps.scene.stage import load_task
 
-SETS = {f"parts-{s}": PROJECT_ROOT / "scenes" / "parts" / s for s in ("dev", "test")}
+SETS = {f"parts-{s}": PROJECT_ROOT / "scenes" / "parts" / s for s in ("dev", "test", "primitives")}
 
 
 def manifest_entries() -> list[tuple[str, dict]]:
@@ -54,7 +54,7 @@ def usd_mesh(path: Path) -> tuple[trimesh.Trimesh, float]:
 
 
 def test_sets_are_listed_and_complete():
-    assert parts.part_sets() == ["parts-dev", "parts-test"]
+    assert parts.part_sets() == ["parts-dev", "parts-primitives", "parts-test"]
     paths = parts.part_set("parts-test")
     assert len(paths) == 2 * len(parts.FAMILIES)
     assert all(p.suffix == ".usda" and p.is_file() and p.with_suffix(".stl").is_file() for p in paths)
@@ -63,8 +63,14 @@ def test_sets_are_listed_and_complete():
     assert not dev & {p.stem for p in paths}, "the two sets must not share file names"
     expanded = parts.expand_objects(["cylinder", "parts-test", "a/b.stl"])
     assert expanded[0] == "cylinder" and expanded[-1] == "a/b.stl" and len(expanded) == len(paths) + 2
-    with pytest.raises(parts.PartError, match="unknown part set 'parts-nope'.*parts-dev, parts-test"):
+    with pytest.raises(parts.PartError, match="unknown part set 'parts-nope'.*parts-dev, parts-primitives, parts-test"):
         parts.part_set("parts-nope")
+    boxes = parts.part_set("parts-primitives:box")
+    assert len(boxes) == 4 and {parts.part_info(p)["family"] for p in boxes} == {"box"}
+    spheres = [str(p) for p in parts.part_set("parts-primitives:sphere")]
+    assert parts.expand_objects(["parts-primitives:sphere"]) == spheres
+    with pytest.raises(parts.PartError, match="has no family 'nut' .*box, cylinder, sphere"):
+        parts.part_set("parts-primitives:nut")
 
 
 def test_tool_is_deterministic_and_the_sets_are_up_to_date(tmp_path, capsys):
@@ -90,7 +96,7 @@ def test_tool_is_deterministic_and_the_sets_are_up_to_date(tmp_path, capsys):
 
 @pytest.mark.parametrize(("set_name", "entry"), ENTRIES, ids=[e["name"] for _, e in ENTRIES])
 def test_part_is_plausible_and_loads(set_name, entry):
-    assert len(ENTRIES) == 4 * len(parts.FAMILIES), "run python tools/make_parts.py"
+    assert len(ENTRIES) == 4 * len(parts.FAMILIES) + 4 * len(parts.PRIMITIVE_FAMILIES), "run python tools/make_parts.py"
     usd = SETS[set_name] / f"{entry['name']}.usda"
     stl = usd.with_suffix(".stl")
     mesh = trimesh.load_mesh(stl)  # processed: the STL's per-face vertices welded
@@ -109,7 +115,15 @@ def test_part_is_plausible_and_loads(set_name, entry):
     assert np.allclose([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]], 0.0, atol=1e-6)
 
     assert parts.MASS_RANGE[0] <= entry["mass"] <= parts.MASS_RANGE[1]
-    assert parts.DENSITY_RANGE[0] <= entry["density"] <= parts.DENSITY_RANGE[1]
+    primitive = entry["family"] in parts.PRIMITIVE_FAMILIES
+    density = parts.PRIMITIVE_DENSITY_RANGE if primitive else parts.DENSITY_RANGE
+    assert density[0] <= entry["density"] <= density[1]
+    if entry["family"] == "sphere":  # a faceted ball on a face: a little lower and narrower than its diameter
+        d = entry["params"]["diameter"]
+        assert parts.PRIMITIVE_WIDTH[0] <= d <= parts.PRIMITIVE_WIDTH[1] and 0.85 * d < ext.min() <= ext.max() <= d
+    elif primitive:
+        assert parts.PRIMITIVE_HEIGHT[0] <= ext[2] <= parts.PRIMITIVE_HEIGHT[1]
+        assert parts.PRIMITIVE_WIDTH[0] <= min(ext[:2]) <= max(ext[:2]) <= parts.PRIMITIVE_WIDTH[1] + 1e-6
     assert entry["mass"] == pytest.approx(entry["density"] * mesh.volume, rel=1e-3)
     assert usd_mass == pytest.approx(entry["mass"], rel=1e-6)
 

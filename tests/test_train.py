@@ -67,8 +67,10 @@ def tiny_mdgps(vision_dir) -> list[str]:
         "configs/mdgps_cylinder.toml",
         "--sim.horizon",
         "10",
-        "--scene.conditions",
-        "[[0.0, 0.0, 0.0]]",
+        "--algorithm.objects",
+        "cylinder",
+        "--algorithm.conditions_per_object",
+        "1",  # one random placement per iteration
         "--algorithm.iterations",
         "2",
         "--algorithm.frozen_conv_iterations",
@@ -85,6 +87,8 @@ def tiny_mdgps(vision_dir) -> list[str]:
         "6",
         "--vision.epochs",
         "1",
+        "--vision.objects",
+        "cylinder",
         "--vision.dir",
         str(vision_dir),
         "--grasp.close_steps",
@@ -274,7 +278,8 @@ def test_mdgps_with_believed_pose_errors_resumes_exactly(tmp_path):
     keys = ("mean_cost", "final_eef_distance_m", "kl", "sstep_loss")
     full, _ = _resume_equals_uninterrupted(tmp_path, args, keys)
     plain = tmp_path / "plain"
-    assert run("--out", str(plain), *tiny_mdgps(tmp_path / "vision")).returncode == 0
+    no_errors = ["--algorithm.pose_error_radius", "0", "--algorithm.pose_error_yaw", "0"]
+    assert run("--out", str(plain), *tiny_mdgps(tmp_path / "vision"), *no_errors).returncode == 0
     # Iteration 0 samples the controllers, which act on the true state: the same samples and cost as
     # without errors. The policy learns from another observation, so its S-step loss differs.
     assert _rows(full, ("mean_cost",))[0] == _rows(plain, ("mean_cost",))[0]

@@ -37,9 +37,9 @@ def test_training_learns_where_the_square_is(one_torch_thread):
 
 @pytest.mark.slow
 def test_rendered_dataset(tmp_path, one_torch_thread):
-    cfg = load_config(WorldConfig)
+    cfg = load_config(WorldConfig, overrides=["vision.objects=cube,parts-primitives:sphere"])
     shards = generate_dataset(cfg, 12, tmp_path / "data", batch=4, progress=False)
-    assert len(shards) == 3  # one per primitive
+    assert len(shards) == 5  # one per object: the cube and the 4 generated spheres
     images, labels = load_dataset(tmp_path / "data")
     assert images.shape == (12, 150, 150, 3) and images.dtype == np.uint8
     assert labels.shape == (12, 18)
@@ -51,6 +51,9 @@ def test_rendered_dataset(tmp_path, one_torch_thread):
     assert np.allclose(spans, spans[0], atol=1e-4)
     assert np.ptp(pts[:, 0], axis=0).max() > 0.05  # ... while the arm moved between images
     assert len({img.tobytes() for img in images}) == 12  # every configuration looks different
+    # Some images show the arm on its way to the grasp, as the policy's own images do.
+    reach = np.linalg.norm(labels[:, :9].reshape(12, 3, 3).mean(1) - labels[:, 9:].reshape(12, 3, 3).mean(1), axis=1)
+    assert reach.min() < 0.5 * np.median(reach), reach
     _, untrained = train_vision(images, labels, epochs=0, batch_size=4, progress=False)
     _, trained = train_vision(images, labels, epochs=3, batch_size=4, progress=False)
     assert len(trained["train_loss"]) == 3 and trained["train_loss"][-1] < trained["train_loss"][0]

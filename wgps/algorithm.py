@@ -1,14 +1,22 @@
 """The GPS algorithm skeleton (:class:`Algorithm`) and the trajectory-only algorithm (:class:`TrajOptAlgorithm`).
 
-A *condition* is an object and its placement. Per iteration, every condition is sampled (all the
-conditions of one object are worlds of one Newton model, sampled together), each sample runs the
-grasp routine, whose outcome enters the sample cost at the last step, and then per condition:
+A *condition* is an object and its placement. Per iteration, the iteration's conditions are sampled
+(all the conditions of one object are worlds of one Newton model, sampled together), each sample runs
+the grasp routine, whose outcome enters the sample cost at the last step, and then per condition:
 
     dynamics fit -> cost expansion -> step adjustment -> C-step (KL-constrained LQR)
 
 The subclasses say only what differs: where samples come from (:meth:`Algorithm.acting_controller`),
 the C-step's KL reference (:meth:`Algorithm.kl_references`) and what follows the C-step
 (:meth:`Algorithm.after_cstep`: MDGPS's S-step).
+
+Which conditions an iteration samples (:meth:`Algorithm.draw_conditions`): every object, or
+``algorithm.objects_per_iteration`` of them drawn at random; at ``scene.conditions``, or with
+``algorithm.placements = "random"`` at ``conditions_per_object`` placements per object drawn afresh
+like the test placements. A condition keeps its slot (its index, dynamics model, step multiplier and
+dual variable) when its placement is drawn again; only its step adjustment restarts, since last
+iteration's reference was at another placement. That is MDGPS's own licence: the C-step's reference is
+the policy's linearisation on the condition's new samples, whichever placement they came from.
 """
 
 from __future__ import annotations
@@ -30,7 +38,7 @@ from wgps.evaluate.trials import TrialResult, final_eef_distance, run_trials
 from wgps.samples import Samples
 from wgps.scene.parts import expand_objects
 from wgps.trajopt import TrajInfo, estimate_cost, init_controller, new_step_multiplier, update
-from wgps.world import DX, World
+from wgps.world import DX, World, random_conditions
 
 
 @dataclass
@@ -120,10 +128,11 @@ def adjusted_step_mult(
 class Algorithm:
     """Conditions, their C-step state and its checkpoint, the per-condition loop and evaluation.
 
-    The initial conditions are ``algorithm.objects`` (part sets expanded to their parts,
-    :func:`~wgps.scene.parts.expand_objects`; empty: ``scene.object``) x ``scene.conditions``;
-    :meth:`add_condition` adds one more. Each condition gets ``samples_per_condition`` samples
-    split between the objects (at least 2).
+    The conditions are ``algorithm.objects`` (part sets expanded to their parts,
+    :func:`~wgps.scene.parts.expand_objects`; empty: ``scene.object``) x ``scene.conditions`` (or x
+    ``conditions_per_object`` random placements); :meth:`add_condition` adds one more. Each condition
+    gets ``samples_per_condition`` samples, or with ``sample_split = "shared"`` that many split between
+    the objects of an iteration (at least 2).
     """
 
     Stats = IterationStats
@@ -136,14 +145,22 @@ class Algorithm:
         self.T = cfg.sim.horizon
         self.progress = progress
         objects = expand_objects(a.objects) or [cfg.scene.object]
-        self.N = max(2, math.ceil(a.samples_per_condition / len(objects)))
+        self.objects_per_iteration = min(a.objects_per_iteration or len(objects), len(objects))
+        if a.sample_split == "per_object":
+            self.N = a.samples_per_condition
+        else:
+            self.N = max(2, math.ceil(a.samples_per_condition / self.objects_per_iteration))
         self.cost = GraspCost(cfg.cost)
         self.conditions: list[Condition] = []
         self.states: list[ConditionState] = []
         self._objects: dict[str, _Object] = {}
+        # Random placements are drawn at every iteration's start (draw_conditions); until then the stage's.
+        placements = cfg.scene.conditions if a.placements == "fixed" else [[0.0, 0.0, 0.0]] * a.conditions_per_object
         for name in objects:
-            for placement in cfg.scene.conditions:
+            for placement in placements:
                 self._append(name, placement)
+        self.active = list(range(self.M))
+        """The conditions of the current iteration (:meth:`draw_conditions`)."""
         w0 = self.world(objects[0])
         inertia = np.diag(w0.mass_matrix()[0])
         # Controllers are never changed in place, so every condition may start from one object.
@@ -152,6 +169,7 @@ class Algorithm:
         self.rng = rng or np.random.default_rng(cfg.seed)
         # Believed-pose errors come from their own stream, so switching them on leaves every other draw as it was.
         self.pose_rng = np.random.default_rng([cfg.seed, 1])
+        self.condition_rng = np.random.default_rng([cfg.seed, 2])
         self.samples_used = 0
         self._timings: dict[str, float] = {}
 
@@ -178,6 +196,27 @@ class Algorithm:
         m = self._append(name, placement)
         self.states.append(ConditionState(self._initial_controller))
         return m
+
+    def draw_conditions(self) -> list[int]:
+        """Choose this iteration's conditions (:attr:`active`): the conditions of every object, or of
+        ``objects_per_iteration`` drawn at random; with ``placements = "random"``, their placements drawn
+        afresh (offsets up to ``placement_spread``, any yaw). Draws come from their own stream."""
+        a = self.cfg.algorithm
+        names = list(self._objects)
+        if self.objects_per_iteration < len(names):
+            chosen = self.condition_rng.choice(len(names), self.objects_per_iteration, replace=False)
+            names = [names[i] for i in sorted(chosen)]
+        self.active = [m for name in names for m in self._objects[name].conditions]
+        if a.placements == "random":
+            drawn = random_conditions(len(self.active), a.placement_spread, self.condition_rng)
+            for m, placement in zip(self.active, drawn):
+                self.conditions[m] = Condition(self.conditions[m].object, tuple(float(v) for v in placement))
+                self.states[m].prev = None
+        return self.active
+
+    def active_objects(self) -> list[str]:
+        """The objects of the current iteration's conditions, in their order."""
+        return list(dict.fromkeys(self.conditions[m].object for m in self.active))
 
     def world(self, name: str) -> World:
         """The World sampling object ``name``'s conditions (rebuilt, nothing reloaded, when conditions were added)."""
@@ -215,9 +254,9 @@ class Algorithm:
         local = np.repeat(np.arange(len(conds)), self.N)
         return StackedController([self.states[m].controller for m in conds], local)
 
-    def kl_references(self, itr: int, samples: Samples) -> list[LinearGaussianController]:
-        """Per condition, the controller the C-step stays close to (here: the current one)."""
-        return [s.controller for s in self.states]
+    def kl_references(self, itr: int, samples: Samples) -> dict[int, LinearGaussianController]:
+        """Per condition of the iteration, the controller the C-step stays close to (here: the current one)."""
+        return {m: self.states[m].controller for m in self.active}
 
     def after_cstep(self, itr: int, samples: Samples) -> dict:
         """Work after the C-step (MDGPS: the S-step); the iteration's extra figures."""
@@ -252,12 +291,13 @@ class Algorithm:
     def draw_samples(
         self, itr: int | None, noisy: bool = True, recording_dir: Path | None = None
     ) -> dict[str, TrialResult]:
-        """Samples of every condition, grasp outcomes included, per object (training draws believed-pose
-        errors, :meth:`pose_errors`; the final evaluation, ``itr = None``, gives the true pose)."""
+        """Samples of the iteration's conditions (the final evaluation, ``itr = None``: of every condition),
+        grasp outcomes included, per object (training draws believed-pose errors, :meth:`pose_errors`;
+        the final evaluation gives the true pose)."""
         from wgps.recording import recording_path
 
         out = {}
-        for name in self._objects:
+        for name in self._objects if itr is None else self.active_objects():
             placements, conds = self.placements(name)
             pose_error, yaw_error = (None, None) if itr is None else self.pose_errors(len(conds))
             trials = run_trials(
@@ -283,24 +323,24 @@ class Algorithm:
         self._timings = {
             f.name: 0.0 for f in dataclasses.fields(self.Stats) if f.name.startswith("t_") and f.name != "t_total"
         }
+        self.draw_conditions()
         samples = Samples.concatenate([trials.samples for trials in self.draw_samples(itr).values()])
         self.samples_used += samples.N
-        infos, costs, grasps = [], [], []
+        infos, costs, grasps = {}, [], {}
         with self.timed("t_dynamics"):
-            for m in range(self.M):
-                info, cost, grasp = condition_info(
+            for m in self.active:
+                infos[m], cost, grasps[m] = condition_info(
                     samples.take(samples.condition == m),
                     self.dynamics(m),
                     self.cost,
                     self.cfg.algorithm.initial_state_var,
                 )
-                infos.append(info)
                 costs.append(cost)
-                grasps.append(grasp)
         refs = self.kl_references(itr, samples)
         kls = []
         with self.timed("t_trajopt"):
-            for m, state in enumerate(self.states):
+            for m in self.active:
+                state = self.states[m]
                 state.step_mult = adjusted_step_mult(
                     state.prev, refs[m], infos[m], grasps[m], state.step_mult, self.cfg.trajopt
                 )
@@ -316,8 +356,8 @@ class Algorithm:
             final_eef_distance_m=float(final_eef_distance(samples.x).mean()),
             grasp_success=float(samples.grasp_success.mean()),
             kl=float(np.mean(kls)),
-            step_mult=float(np.mean([s.step_mult for s in self.states])),
-            eta=float(np.exp(np.mean(np.log([s.eta for s in self.states])))),
+            step_mult=float(np.mean([self.states[m].step_mult for m in self.active])),
+            eta=float(np.exp(np.mean(np.log([self.states[m].eta for m in self.active])))),
             **extra,
             **self._timings,
             t_total=time.perf_counter() - t_start,
@@ -360,12 +400,17 @@ class Algorithm:
             "samples_used": self.samples_used,
             "rng": self.rng.bit_generator.state,
             "pose_rng": self.pose_rng.bit_generator.state,
+            "condition_rng": self.condition_rng.bit_generator.state,
+            "active": list(self.active),
         }
 
     def load_state_dict(self, state: dict) -> None:
         saved = [Condition(o, tuple(p)) for o, p in state["conditions"]]
-        if saved[: self.M] != self.conditions:
+        # Random placements are the checkpoint's own: only the objects must match the config's.
+        same = (lambda c: c.object) if self.cfg.algorithm.placements == "random" else (lambda c: c)
+        if [same(c) for c in saved[: self.M]] != [same(c) for c in self.conditions]:
             raise WgpsError("the checkpoint's conditions differ from the config's: it belongs to another run")
+        self.conditions[: self.M] = saved[: self.M]
         for c in saved[self.M :]:
             self.add_condition(c.object, c.placement)
         for m, s in enumerate(self.states):
@@ -379,6 +424,9 @@ class Algorithm:
         self.samples_used = state["samples_used"]
         self.rng.bit_generator.state = state["rng"]
         self.pose_rng.bit_generator.state = state["pose_rng"]
+        if "condition_rng" in state:  # checkpoints written before conditions were drawn per iteration lack it
+            self.condition_rng.bit_generator.state = state["condition_rng"]
+            self.active = list(state["active"])
 
 
 class TrajOptAlgorithm(Algorithm):

@@ -273,12 +273,24 @@ class AlgorithmConfig:
     frozen_conv_iterations: Annotated[int, Range(ge=0)] = 15
     """MDGPS: the first iterations train the policy with the conv layers frozen (motor-skill pre-training)."""
     objects: list[str] = field(default_factory=list)
-    """MDGPS training objects (catalogue names, mesh paths, part sets "parts-dev"/"parts-test"); empty:
-    scene.object. Samples split evenly."""
+    """MDGPS training objects (catalogue names, mesh paths, part sets such as "parts-primitives"); empty:
+    scene.object."""
+    objects_per_iteration: Annotated[int, Range(ge=0)] = 0
+    """Objects sampled per iteration, drawn at random from algorithm.objects; 0: every one, every iteration."""
+    sample_split: Literal["per_object", "shared"] = "per_object"
+    """"per_object": samples_per_condition samples per condition of every object; "shared": that many split
+    between the objects sampled in an iteration (the study's "half of the samples each", at least 2)."""
+    placements: Literal["fixed", "random"] = "fixed"
+    """"fixed": the objects at scene.conditions; "random": conditions_per_object placements per object drawn
+    afresh every iteration like the test placements (+-placement_spread m, any yaw; MDGPS on the policy)."""
+    conditions_per_object: Annotated[int, Range(ge=1)] = 4
+    """placements = "random": conditions per object per iteration."""
+    placement_spread: Annotated[float, Range(ge=0, le=0.2)] = 0.05
+    """placements = "random": offsets up to this [m] in x and y (wgps.evaluate's --spread default)."""
     sample_on: Literal["policy", "controllers"] = "policy"
     """MDGPS: draw samples from the "policy" (after the first iteration) or from the "controllers"."""
     samples_per_condition: Annotated[int, Range(ge=2)] = 5
-    """Trajectories sampled per condition per iteration (batched as worlds), split between the objects."""
+    """Trajectories sampled per condition per iteration (batched as worlds); see sample_split."""
     initial_state_var: Annotated[float, Range(gt=0)] = 1e-6
     """Floor of the initial-state covariance."""
     pose_error_radius: Annotated[float, Range(ge=0, le=0.2)] = 0.0
@@ -310,14 +322,16 @@ class PolicyConfig:
 class VisionConfig:
     """Vision pre-training: the rendered dataset and the network whose conv layers start the policy."""
 
-    images: Annotated[int, Range(ge=2)] = 2000
-    """Images in the dataset (primitives at random placements, arm at random)."""
-    epochs: Annotated[int, Range(ge=1)] = 20
+    images: Annotated[int, Range(ge=2)] = 3000
+    """Images in the dataset (its objects at random placements, arm at random or reaching)."""
+    objects: list[str] = field(default_factory=lambda: ["cylinder", "cube", "sphere", "parts-primitives"])
+    """Objects of the dataset, the images split evenly (catalogue names, mesh paths, part sets)."""
+    epochs: Annotated[int, Range(ge=1)] = 30
     """Training epochs."""
     batch_size: Annotated[int, Range(ge=1)] = 64
     """Images per Adam step."""
     lr: Annotated[float, Range(gt=0)] = 1e-3
-    """Adam learning rate."""
+    """Adam's initial learning rate (decayed to 0 on a cosine over the epochs)."""
     conv1_init: str = ""
     """File with first-layer weights [32, 3, 7, 7] (e.g. cut from an ImageNet net); empty: random."""
     dir: str = "runs/vision"
@@ -367,6 +381,14 @@ class WorldConfig:
                 f"config keys 'grasp.mujoco_timeconst' = {g.mujoco_timeconst} and 'grasp.mujoco_substeps' = "
                 f"{g.mujoco_substeps}: the contact time constant must be at least two substeps "
                 f"({2 * mujoco_dt:.4f} s) ({_fix('grasp.mujoco_timeconst', 'grasp.mujoco_substeps')})"
+            )
+        a = self.algorithm
+        if a.placements == "random" and not (a.mode == "mdgps" and a.sample_on == "policy"):
+            raise ConfigError(
+                f"config key 'algorithm.placements' = 'random' needs algorithm.mode = 'mdgps' and "
+                f"algorithm.sample_on = 'policy' (got {a.mode!r}, {a.sample_on!r}): a placement drawn afresh has no "
+                f"controller of its own to sample from "
+                f"({_fix('algorithm.placements', 'algorithm.mode', 'algorithm.sample_on')})"
             )
         if self.algorithm.mode == "mdgps" and not cam.width == cam.height >= MIN_POLICY_IMAGE:
             raise ConfigError(

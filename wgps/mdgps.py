@@ -10,8 +10,8 @@ One iteration (the skeleton is :class:`wgps.algorithm.Algorithm`):
 6. S-step: precision-weighted regression of the policy onto the new controllers on the samples,
    with the conv layers frozen during the first ``frozen_conv_iterations``.
 
-Each training object has its own World (its own Newton model); placements are shared, the samples
-per condition are split between the objects.
+Each training object has its own World (its own Newton model); see :class:`wgps.algorithm.Algorithm`
+for which conditions an iteration samples and how many samples each gets.
 """
 
 from __future__ import annotations
@@ -84,8 +84,8 @@ class MDGPSAlgorithm(Algorithm):
     def _train_conv(self, itr: int) -> bool:
         return itr >= self.cfg.algorithm.frozen_conv_iterations
 
-    def kl_references(self, itr: int, samples: Samples) -> list[LinearGaussianController]:
-        """Per condition, the linear-Gaussian fit of the policy on that condition's samples."""
+    def kl_references(self, itr: int, samples: Samples) -> dict[int, LinearGaussianController]:
+        """Per condition of the iteration, the linear-Gaussian fit of the policy on that condition's samples."""
         self._losses = []
         if itr == 0:  # GPS: first catch the policy up to the initial controllers
             with self.timed("t_sstep"):
@@ -95,13 +95,11 @@ class MDGPSAlgorithm(Algorithm):
             flat_img = samples.obs_image.reshape(N * T, *samples.obs_image.shape[2:])
             # The policy acts on what it observes; its linear fit is in the true state the C-step uses.
             u_pol = self.policy.mean_actions(flat_img, samples.observed().reshape(N * T, -1)).reshape(N, T, -1)
-            fits = []
-            for m in range(self.M):
+            fits = {}
+            for m in self.active:
                 sel = samples.condition == m
-                fits.append(
-                    fit_policy_linearization(
-                        samples.x[sel], u_pol[sel], self.policy.var, self.cfg.policy.linearization_prior
-                    )
+                fits[m] = fit_policy_linearization(
+                    samples.x[sel], u_pol[sel], self.policy.var, self.cfg.policy.linearization_prior
                 )
         return fits
 

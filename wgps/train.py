@@ -285,7 +285,7 @@ def run_training(
             },
         }
         per = ", ".join(
-            f"{n} {v['grasp_success']:.0%} ({100 * v['final_eef_distance_m']:.1f} cm)"
+            f"{Path(n).stem} {v['grasp_success']:.0%} ({100 * v['final_eef_distance_m']:.1f} cm)"
             for n, v in final["per_object"].items()
         )
         summary = (

@@ -1,12 +1,15 @@
-"""Vision pre-training: a rendered dataset of the primitives with the arm at random, and the net.
+"""Vision pre-training: a rendered dataset of primitive shapes with the arm at random or reaching, and the net.
 
     python -m wgps.policy.vision [--config configs/world.toml] [--images 2000] [--epochs 20]
                                  [--out runs/vision] [--conv1-init PATH]   (or --vision.KEY VALUE)
 
-The dataset: each image shows one primitive (cylinder, cube, sphere, in turn) at a random
-placement on the table and the arm at a random configuration near its workspace; the label is
-the gripper's 3 points and the object's 3 grasp-posture points in the world [m] (as the state
-encodes them). It is written once as .npz shards under ``<vision.dir>/dataset_<hash>`` and reused; so is the
+The dataset: each image shows one object of ``vision.objects`` (by default the three catalogue
+primitives and the generated primitives of varied size, ``parts-primitives``, the images split
+evenly between them) at a random placement on the table, and the arm either at a random
+configuration near its initial pose or, like the policy's own images, part of the way from there
+to the object's grasping posture (:data:`REACH_FRACTION` of the images); the label is the gripper's
+3 points and the object's 3 grasp-posture points in the world [m] (as the state encodes them).
+It is written once as .npz shards under ``<vision.dir>/dataset_<hash>`` and reused; so is the
 trained net (see :func:`pretrained_vision`).
 
 The study initialised the first conv layer from an ImageNet-trained Inception-v3; no weights can
@@ -21,6 +24,7 @@ import dataclasses
 import hashlib
 import io
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -30,10 +34,14 @@ import numpy as np
 from wgps.config import WorldConfig, load_config, split_cli_overrides
 from wgps.errors import WgpsError, cli_main
 from wgps.files import atomic_write
-from wgps.scene.objects import PRIMITIVES
+from wgps.scene.parts import expand_objects
 
 #: Half-ranges [rad] of the random arm configurations around the initial pose.
 ARM_SPREAD = np.array([0.25, 0.2, 0.25, 0.3, 0.3, 0.3, 1.0])
+#: Share of the images whose arm is on the way to the grasping posture (a uniform fraction of the
+#: joint-space path from the initial pose to the IK solution, plus REACH_NOISE x ARM_SPREAD noise).
+REACH_FRACTION = 0.5
+REACH_NOISE = 0.25
 #: Half-range [m] of the random object placements.
 PLACE_SPREAD = 0.12
 
@@ -41,19 +49,22 @@ PLACE_SPREAD = 0.12
 def generate_dataset(
     cfg: WorldConfig, n_images: int, out: Path, batch: int = 50, seed: int = 0, progress: bool = True
 ) -> list[Path]:
-    """Render ``n_images`` labelled images into .npz shards (one per object and batch); returns the shards."""
+    """Render ``n_images`` labelled images of ``cfg.vision.objects`` into .npz shards (one per object and
+    batch); returns the shards."""
+    from wgps.ik import solve_tool_ik
     from wgps.world import World, random_conditions
 
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
-    per_object = [n_images // len(PRIMITIVES) + (i < n_images % len(PRIMITIVES)) for i in range(len(PRIMITIVES))]
+    objects = expand_objects(cfg.vision.objects)
+    per_object = [n_images // len(objects) + (i < n_images % len(objects)) for i in range(len(objects))]
     shards = []
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=n_images, desc="rendering dataset", unit="img")
-    for name, count in zip(PRIMITIVES, per_object):
+    for i, (name, count) in enumerate(zip(objects, per_object)):
         if count == 0:
             continue
         ocfg = dataclasses.replace(cfg, scene=dataclasses.replace(cfg.scene, object=name))
@@ -64,13 +75,21 @@ def generate_dataset(
         while done < count:
             n = min(W, count - done)
             world.reset(random_conditions(W, PLACE_SPREAD, rng))
-            q = np.clip(world.initial_q + rng.uniform(-1.0, 1.0, (W, 7)) * ARM_SPREAD, lo, hi)
+            spread = rng.uniform(-1.0, 1.0, (W, 7)) * ARM_SPREAD
+            q = world.initial_q + spread
+            reach = rng.uniform(0.0, 1.0, W) < REACH_FRACTION
+            if reach.any():
+                q_grasp = solve_tool_ik(world, np.stack([g.tool_pose for g in world.grasps]))
+                s = rng.uniform(0.0, 1.0, (W, 1))
+                q_reach = world.initial_q + s * (q_grasp - world.initial_q) + REACH_NOISE * spread
+                q = np.where(reach[:, None], q_reach, q)
+            q = np.clip(q, lo, hi)
             world.set_arm(q)
             images = world.render()[:n]
             labels = np.concatenate(
                 [world.points_at(world.hand_poses()).reshape(W, 9), world.target_points.reshape(W, 9)], axis=1
             )[:n]
-            path = out / f"{name}_{done:05d}.npz"
+            path = out / f"{i:03d}_{Path(name).stem}_{done:05d}.npz"
             np.savez_compressed(path, images=images, labels=labels.astype(np.float32))
             shards.append(path)
             done += n
@@ -124,7 +143,8 @@ def train_vision(
     conv1_init: Path | None = None,
     progress: bool = True,
 ):
-    """Train :class:`VisionNet` (Adam, MSE on normalised labels); returns (net, metrics with held-out error [cm])."""
+    """Train :class:`VisionNet` (Adam with a cosine-decayed rate, MSE on normalised labels); returns (net,
+    metrics with held-out error [cm])."""
     import torch
 
     from wgps.policy.networks import VisionNet, images_to_tensor
@@ -144,6 +164,9 @@ def train_vision(
     net.label_mean.copy_(lo - 0.1 * span)
     net.label_std.copy_(1.2 * span)
     opt = torch.optim.Adam(net.parameters(), lr=lr)
+    # Cosine decay to zero over the whole run: at a constant rate the loss stalls at several cm.
+    steps = max(1, epochs * math.ceil(len(train) / batch_size))
+    schedule = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: 0.5 * (1.0 + math.cos(math.pi * min(k, steps) / steps)))
     losses = []
     epochs_iter = range(epochs)
     if progress:
@@ -160,6 +183,7 @@ def train_vision(
             opt.zero_grad()
             loss.backward()
             opt.step()
+            schedule.step()
             total += float(loss.detach()) * len(idx)
         losses.append(total / len(train))
     with torch.no_grad():
@@ -195,9 +219,10 @@ def pretrained_vision(cfg: WorldConfig, progress: bool = True):
         "stage": cfg.scene.stage,
         "seed": cfg.seed,
     }
-    data_dir = root / f"dataset_{_key(v.images, scene, ARM_SPREAD.tolist(), PLACE_SPREAD)}"
+    dataset = (v.images, scene, ARM_SPREAD.tolist(), PLACE_SPREAD, v.objects, REACH_FRACTION, REACH_NOISE)
+    data_dir = root / f"dataset_{_key(*dataset)}"
     conv1 = Path(v.conv1_init) if v.conv1_init else None
-    net_path = data_dir / f"vision_{_key(v.epochs, v.batch_size, v.lr, str(conv1))}.pt"
+    net_path = data_dir / f"vision_{_key(v.epochs, v.batch_size, v.lr, str(conv1), 'cosine')}.pt"
     seconds = {"dataset": 0.0, "vision": 0.0}
     t0 = time.perf_counter()
     if not (data_dir / "complete.json").is_file():

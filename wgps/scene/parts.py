@@ -25,6 +25,13 @@ Families (lengths in mm; every part is drawn from its own seed, see :func:`make_
   neighbours, 0.1-0.3 of the radius), semi-axes 10-45 x 0.5-1 x 0.4-1; odd indices a union of 2-4
   spheres of radius 8-25, each overlapping the previous one.
 
+The ``primitives`` set (``parts-primitives``, seed 3, 4 per family) is what policies train on:
+
+* ``cylinder`` (standing), ``box`` (upright, footprint sides drawn apart) and ``sphere`` (a
+  faceted ball, an icosphere of 80 faces): 20-100 mm tall, 20-80 mm wide (diameter or each footprint side), each
+  in a random colour away from red, a density in 200-8,000 kg/m^3 (foam to steel), the same
+  20-300 g mass rule; drawn standing, not put in a resting pose.
+
 Sizes and masses. A part's parameters are drawn uniformly in its family's ranges; it is then put in
 its most stable resting pose (:func:`rest`) and kept only if it is 10-100 mm across (the larger
 horizontal side), 5-100 mm tall, every side >= 5 mm, and its volume V lets a material density in
@@ -59,8 +66,13 @@ PARTS_DIR = PROJECT_ROOT / "scenes" / "parts"
 SET_PREFIX = "parts-"
 MANIFEST = "manifest.json"
 FAMILIES = ("nut", "washer", "flange", "bolt", "gear", "bracket", "blob")
-#: Default seeds of the two checked-in sets.
-SET_SEEDS = {"dev": 1, "test": 2}
+#: Primitive shapes of varied size and proportion, standing: what policies train on.
+PRIMITIVE_FAMILIES = ("cylinder", "box", "sphere")
+#: Default seeds of the checked-in sets.
+SET_SEEDS = {"dev": 1, "test": 2, "primitives": 3}
+#: The families of each set, and its default count per family.
+SET_FAMILIES = {"dev": FAMILIES, "test": FAMILIES, "primitives": PRIMITIVE_FAMILIES}
+SET_COUNTS = {"dev": 2, "test": 2, "primitives": 4}
 
 #: Larger horizontal side [m] of a generated part in its resting pose.
 ACROSS_RANGE = (0.010, 0.100)
@@ -70,6 +82,11 @@ HEIGHT_RANGE = (0.005, 0.100)
 MIN_SIDE = 0.005
 MASS_RANGE = (0.020, 0.300)
 DENSITY_RANGE = (1000.0, 8000.0)
+#: Primitives may be foam or plastic as well: a large light box is a part a user has too.
+PRIMITIVE_DENSITY_RANGE = (200.0, 8000.0)
+#: Height [m] and width [m] (diameter, or each footprint side) of a generated primitive.
+PRIMITIVE_HEIGHT = (0.020, 0.100)
+PRIMITIVE_WIDTH = (0.020, 0.080)
 
 # Display colours (linear RGB), none of them red (the robot is red).
 COLOURS = {
@@ -81,6 +98,15 @@ COLOURS = {
     "bracket": (0.20, 0.55, 0.35),
     "blob": (0.55, 0.35, 0.75),
 }
+
+
+def primitive_colour(rng: np.random.Generator) -> tuple[float, float, float]:
+    """A random display colour (linear RGB) away from red (the robot is red): hue 30-330 degrees, so the
+    policy cannot take a shape's colour for the shape."""
+    import colorsys
+
+    hue = rng.uniform(30.0, 330.0) / 360.0
+    return tuple(round(c, 3) for c in colorsys.hsv_to_rgb(hue, rng.uniform(0.4, 0.9), rng.uniform(0.5, 0.95)))
 
 
 class PartError(WgpsError):
@@ -102,6 +128,8 @@ class Part:
     """[kg] = density x volume"""
     params: dict = field(default_factory=dict)
     """The drawn shape parameters [m] (and counts)."""
+    colour: tuple[float, float, float] | None = None
+    """Display colour (linear RGB); None: the family's."""
 
     @property
     def size(self) -> list[float]:
@@ -120,7 +148,7 @@ class Part:
             "seed": self.seed,
             "triangles": len(self.mesh.faces),
             "params": self.params,
-        }
+        } | ({"colour": list(self.colour)} if self.colour else {})
 
 
 # -- part sets ---------------------------------------------------------------------------------
@@ -143,14 +171,22 @@ def read_manifest(folder: Path) -> dict:
 
 
 def part_set(name: str) -> list[Path]:
-    """The USD files of the generated set ``name`` ("parts-dev", "parts-test"), in manifest order."""
+    """The USD files of the generated set ``name`` ("parts-dev", "parts-test", "parts-primitives"), in
+    manifest order; ``<set>:<family>`` (e.g. "parts-primitives:cylinder") keeps one family's."""
+    name, _, family = name.partition(":")
     if not name.startswith(SET_PREFIX) or not (PARTS_DIR / name[len(SET_PREFIX) :] / MANIFEST).is_file():
         known = ", ".join(part_sets()) or "none"
         raise PartError(
             f"unknown part set {name!r} (generated sets: {known}; make them with python tools/make_parts.py)"
         )
     folder = PARTS_DIR / name[len(SET_PREFIX) :]
-    paths = [folder / f"{p['name']}.usda" for p in read_manifest(folder)["parts"]]
+    entries = read_manifest(folder)["parts"]
+    if family:
+        families = sorted({p["family"] for p in entries})
+        entries = [p for p in entries if p["family"] == family]
+        if not entries:
+            raise PartError(f"part set {name} has no family {family!r} (its families: {', '.join(families)})")
+    paths = [folder / f"{p['name']}.usda" for p in entries]
     missing = [p.name for p in paths if not p.is_file()]
     if missing:
         raise PartError(f"part set {name}: {', '.join(missing)} missing in {folder} (run python tools/make_parts.py)")
@@ -388,6 +424,37 @@ def blob(rng: np.random.Generator, index: int):
     return solid, f"{count} spheres", {"radii": radii, "centres": [c.tolist() for c in centres]}
 
 
+def cylinder(rng: np.random.Generator):
+    d, h = _u(rng, *PRIMITIVE_WIDTH), _u(rng, *PRIMITIVE_HEIGHT)
+    return _cyl(h, d / 2, _segments(d / 2, lo=16, hi=32)), "standing", {"diameter": d, "height": h}
+
+
+def box(rng: np.random.Generator):
+    import manifold3d
+
+    a, b, h = _u(rng, *PRIMITIVE_WIDTH), _u(rng, *PRIMITIVE_WIDTH), _u(rng, *PRIMITIVE_HEIGHT)
+    solid = manifold3d.Manifold.cube((max(a, b), min(a, b), h), True).translate((0.0, 0.0, h / 2))
+    return solid, "upright", {"length": max(a, b), "width": min(a, b), "height": h}
+
+
+def sphere(rng: np.random.Generator):
+    import trimesh
+
+    d = _u(rng, *PRIMITIVE_WIDTH)
+    # Subdivision 1 (80 faces, about 10 degrees to tip over an edge), set down on a face (make_part): a
+    # ball that stays where it is put. At 320 faces every sphere rolled away at rest (up to 30 cm in 2.5 s).
+    mesh = trimesh.creation.icosphere(subdivisions=1, radius=d / 2)
+    return _to_manifold(mesh), "faceted ball", {"diameter": d}
+
+
+def standing(mesh):
+    """``mesh`` as drawn (primitives are drawn standing, axis-aligned), bottom centre at 0."""
+    mesh = mesh.copy()
+    lo, hi = mesh.bounds
+    mesh.apply_translation([-(lo[0] + hi[0]) / 2.0, -(lo[1] + hi[1]) / 2.0, -lo[2]])
+    return mesh
+
+
 def rest(mesh):
     """``mesh`` in its most probable resting pose, longer footprint side along x, bottom centre at 0.
 
@@ -426,14 +493,19 @@ def support_margin(mesh, tol: float = 1e-5) -> float:
     return distance if polygon.contains(com) else -distance
 
 
-def _fits(mesh) -> bool:
+def _density_range(family: str) -> tuple[float, float]:
+    return PRIMITIVE_DENSITY_RANGE if family in PRIMITIVE_FAMILIES else DENSITY_RANGE
+
+
+def _fits(mesh, family: str) -> bool:
     ext = mesh.extents
     v = mesh.volume
+    density = _density_range(family)
     return (
         ACROSS_RANGE[0] <= max(ext[0], ext[1]) <= ACROSS_RANGE[1]
         and HEIGHT_RANGE[0] <= ext[2] <= HEIGHT_RANGE[1]
         and ext.min() >= MIN_SIDE
-        and MASS_RANGE[0] / DENSITY_RANGE[1] <= v <= MASS_RANGE[1] / DENSITY_RANGE[0]
+        and MASS_RANGE[0] / density[1] <= v <= MASS_RANGE[1] / density[0]
     )
 
 
@@ -450,12 +522,13 @@ def _rounded(params: dict) -> dict:
 
 def part_seed(set_seed: int, family: str, index: int) -> int:
     """The seed of one part: it alone reproduces the part (``make_part(family, seed, index)``)."""
-    return 10_000 * set_seed + 1000 * FAMILIES.index(family) + index
+    return 10_000 * set_seed + 1000 * (FAMILIES + PRIMITIVE_FAMILIES).index(family) + index
 
 
 def make_part(family: str, seed: int, index: int, name: str = "", tries: int = 1000) -> Part:
     """Draw one part of ``family`` from ``seed`` (see the module docstring for the ranges and the mass rule)."""
     makers = {"nut": nut, "washer": washer, "flange": flange, "gear": gear, "bracket": bracket}
+    makers |= {"cylinder": cylinder, "box": box, "sphere": sphere}
     rng = np.random.default_rng(seed)
     for _ in range(tries):
         if family in makers:
@@ -465,30 +538,34 @@ def make_part(family: str, seed: int, index: int, name: str = "", tries: int = 1
         elif family == "blob":
             solid, variant, params = blob(rng, index)
         else:
-            raise PartError(f"unknown part family {family!r} (one of {', '.join(FAMILIES)})")
+            known = ", ".join(FAMILIES + PRIMITIVE_FAMILIES)
+            raise PartError(f"unknown part family {family!r} (one of {known})")
         mesh = _from_manifold(solid)
         if not mesh.is_watertight or not mesh.is_volume:
             continue
-        mesh = rest(mesh)
-        if not _fits(mesh):
+        primitive = family in PRIMITIVE_FAMILIES
+        mesh = standing(mesh) if primitive and family != "sphere" else rest(mesh)
+        if not _fits(mesh, family):
             continue
         v = float(mesh.volume)
         # Density range that keeps the mass inside MASS_RANGE (a hair inside, for the rounding).
-        lo = max(DENSITY_RANGE[0], 1.001 * MASS_RANGE[0] / v)
-        hi = min(DENSITY_RANGE[1], 0.999 * MASS_RANGE[1] / v)
+        density_range = _density_range(family)
+        lo = max(density_range[0], 1.001 * MASS_RANGE[0] / v)
+        hi = min(density_range[1], 0.999 * MASS_RANGE[1] / v)
         if lo > hi:
             continue
         density = float(round(rng.uniform(lo, hi)))
         mass = round(density * v, 5)
-        return Part(name or f"{family}_{index}", family, variant, seed, mesh, density, mass, _rounded(params))
+        colour = primitive_colour(rng) if primitive else None
+        return Part(name or f"{family}_{index}", family, variant, seed, mesh, density, mass, _rounded(params), colour)
     raise PartError(f"no {family} from seed {seed} fits the size and mass ranges in {tries} draws")
 
 
 def make_set(set_name: str, seed: int, count: int) -> list[Part]:
-    """``count`` parts of every family for the set ``set_name`` (names ``<set>_<family>_<k>``)."""
+    """``count`` parts of every family of the set ``set_name`` (:data:`SET_FAMILIES`; names ``<set>_<family>_<k>``)."""
     return [
         make_part(family, part_seed(seed, family, k), k, f"{set_name}_{family}_{k}")
-        for family in FAMILIES
+        for family in SET_FAMILIES.get(set_name, FAMILIES)
         for k in range(count)
     ]
 
@@ -517,11 +594,12 @@ def write_part(folder: Path, part: Part) -> tuple[Path, Path]:
     size = " x ".join(f"{1000 * e:.0f}" for e in part.size)
     description = (
         f"Generated {part.family} ({part.variant}), {size} mm, {1000 * part.mass:.0f} g "
-        f"at {part.density:.0f} kg/m^3, resting pose (tools/make_parts.py, seed {part.seed})."
+        f"at {part.density:.0f} kg/m^3, {'standing' if part.family in PRIMITIVE_FAMILIES else 'resting pose'} "
+        f"(tools/make_parts.py, seed {part.seed})."
     )
     custom = {"family": part.family, "variant": part.variant, "seed": part.seed}
     custom |= {"density": part.density, "mesh": stl.name, "generator": "tools/make_parts.py"}
-    write_object_usd(usd, part.mesh, part.mass, description, COLOURS[part.family], custom)
+    write_object_usd(usd, part.mesh, part.mass, description, part.colour or COLOURS[part.family], custom)
     return stl, usd
 
 
