@@ -240,6 +240,8 @@ def test_evaluate_missing_inputs_are_one_line(untrained_policy, tmp_path):
         *TINY,
     )
     assert r.returncode == 2 and "missing.stl" in r.stderr and "Traceback" not in r.stderr
+    r = evaluate("--objects", "cylinder", "--pose-error", "0.03", "--robust-objects", "nut", "--out", str(tmp_path))
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == ["error: --robust-objects 'nut': not among --objects"]
 
 
 @pytest.mark.slow

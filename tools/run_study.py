@@ -1,16 +1,18 @@
 """Reproduce the study: train the seven training sets, then run both experiments; resumable.
 
-    python tools/run_study.py [--trials 10] [--sets cylinder,cube,...] [--runs runs/study] [--out results]
+    python tools/run_study.py [--trials 20] [--sets cylinder,cube,...] [--runs runs/study] [--out results]
                               [--dynamics KIND]
 
 1. Trains ``configs/mdgps_<set>.toml`` for each set (cylinder, cube, sphere, each pair, all three)
    into ``<runs>/<set>``; a set whose run already finished is skipped, a killed one resumes.
 2. Generalisation: every policy (and the open-loop planner) on the six objects, ``--trials``
-   random placements each -> ``<out>/success.{md,csv,png}``.
-3. Robustness: every policy, blind and sighted, and the planner, with the given object position
-   wrong by 0-5 cm (on the first object) -> ``<out>/robustness.{md,csv,png}``.
-Every measured cell is kept in ``<out>/cells.json`` (see ``wgps.evaluate``): a rerun after a kill,
-or after training more sets, measures only what is new. Writes ``<out>/README.md``: the commits
+   random placements each -> ``<out>/success.{md,csv,png}``, ``diagnostics.md``, ``trials.csv``.
+3. Robustness: the all-primitives policy and the best pair (the pair set with the most successes
+   pooled over the novel objects), sighted and with the image blanked, and the planner, with the
+   given object position wrong by 0-5 cm, on the cylinder and on the nut ->
+   ``<out>/robustness/robustness.{md,csv,png}``.
+Every measured cell is kept in ``cells.json`` (see ``wgps.evaluate``): a rerun after a kill, or
+after training more sets, measures only what is new. Writes ``<out>/README.md``: the commits
 the policies were trained at, the configs, the commands and the wall time; a hand-written
 ``<out>/DISCUSSION.md``, if present, is linked and left alone.
 """
@@ -18,6 +20,7 @@ the policies were trained at, the configs, the commands and the wall time; a han
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import subprocess
 import sys
@@ -30,7 +33,19 @@ from wgps.dynamics import KINDS
 ROOT = Path(__file__).resolve().parents[1]
 SETS = ("cylinder", "cube", "sphere", "cylinder_cube", "cylinder_sphere", "cube_sphere", "primitives")
 OBJECTS = "cylinder,cube,sphere,duck,nut,mechanical_part"
+NOVEL = ("duck", "nut", "mechanical_part")
+ROBUST_OBJECTS = "cylinder,nut"
 POSE_ERRORS = "0,0.01,0.02,0.03,0.05"
+
+
+def best_pair(success_csv: Path, sets: list[str]) -> str | None:
+    """The pair set (a name with "_") with the most successes pooled over the novel objects, or None."""
+    pooled: dict[str, int] = {}
+    with open(success_csv) as f:
+        for row in csv.DictReader(f):
+            if row["policy"] in sets and "_" in row["policy"] and row["object"] in NOVEL:
+                pooled[row["policy"]] = pooled.get(row["policy"], 0) + int(row["successes"])
+    return max(pooled, key=pooled.get) if pooled else None
 
 
 def run(cmd: list[str]) -> None:
@@ -43,7 +58,7 @@ def run(cmd: list[str]) -> None:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sets", default=",".join(SETS))
-    p.add_argument("--trials", type=int, default=10)
+    p.add_argument("--trials", type=int, default=20)
     p.add_argument("--runs", type=Path, default=Path("runs/study"))
     p.add_argument("--out", type=Path, default=Path("results"))
     p.add_argument("--dynamics", default=DynamicsConfig().kind, choices=list(KINDS))
@@ -86,12 +101,31 @@ def main() -> int:
             OBJECTS,
             "--trials",
             str(args.trials),
-            "--pose-error",
-            POSE_ERRORS,
             "--out",
             str(args.out),
         ]
     )
+    robust = [s for s in ("primitives", best_pair(args.out / "success.csv", sets)) if s in sets]
+    robust_out = args.out / "robustness"
+    if robust:
+        run(
+            [
+                py,
+                "-m",
+                "wgps.evaluate",
+                *(arg for s in robust for arg in ("--policy", str(args.runs / s))),
+                "--objects",
+                ROBUST_OBJECTS,
+                "--robust-objects",
+                ROBUST_OBJECTS,
+                "--trials",
+                str(args.trials),
+                "--pose-error",
+                POSE_ERRORS,
+                "--out",
+                str(robust_out),
+            ]
+        )
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=False
     ).stdout.strip()
@@ -119,7 +153,9 @@ def main() -> int:
             f"{r['samples_used']} | {minutes:.1f} | `{r['code']}` |"
         )
     lines += ["", "## Generalisation", "", (args.out / "success.md").read_text(), "![success](success.png)", ""]
-    lines += ["## Robustness", "", (args.out / "robustness.md").read_text(), "![robustness](robustness.png)", ""]
+    if robust:
+        lines += ["## Robustness", "", f"Policies: {', '.join(robust)} and the planner.", ""]
+        lines += [(robust_out / "robustness.md").read_text(), "![robustness](robustness/robustness.png)", ""]
     if (args.out / "DISCUSSION.md").is_file():
         lines += [
             "## Discussion",

@@ -21,7 +21,7 @@ label: a catalogue name, or a path's file stem (other characters than letters, d
 ``--pose-error`` gives the planner (and so the policy's target points) an object position wrong
 by each offset [m] in a random direction on the table; success against offset for each policy,
 for the same policy with its image blanked, and for the open-loop baseline, in
-``robustness.md``/``.csv``/``.png``.
+``robustness.md``/``.csv``/``.png``, on each object of ``--robust-objects`` (default: the first).
 
 Every result (one policy variant on one object at one pose error) is kept in ``<out>/cells.json``
 as soon as it is measured, keyed by the policy file's content, the world configuration, the
@@ -109,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--spread", type=float, default=0.05, help="placement offsets up to this many metres in x and y")
     p.add_argument("--pose-error", default=None, help="comma-separated offsets [m] of the given object position")
+    p.add_argument("--robust-objects", default=None, help="objects of --objects for --pose-error (default: the first)")
     p.add_argument("--no-baseline", action="store_true", help="leave out the open-loop planner")
     p.add_argument("--out", type=Path, default=Path("runs/evaluate"))
     p.add_argument(
@@ -122,6 +123,10 @@ def main(argv: list[str] | None = None) -> int:
         raise WgpsError(f"--spread {args.spread}: must be a finite distance >= 0 [m]")
     objects = object_list(args.objects)
     offsets = _offsets(args.pose_error) if args.pose_error else []
+    robust_objects = object_list(args.robust_objects) if args.robust_objects else objects[:1]
+    stray = [o for o in robust_objects if o not in objects]
+    if stray:
+        raise WgpsError(f"--robust-objects {', '.join(map(repr, stray))}: not among --objects")
     writable_folder(args.out, "--out")
     if args.record:
         writable_folder(args.record, "--record")
@@ -156,7 +161,8 @@ def main(argv: list[str] | None = None) -> int:
     trial_settings = {"trials": args.trials, "seed": args.seed, "spread_m": args.spread}
     rows, robust = [], []
     t0 = time.perf_counter()
-    jobs = len(objects) * len(variants) + len(offsets) * (2 * len(policies) + (0 if args.no_baseline else 1))
+    per_offset = 2 * len(policies) + (0 if args.no_baseline else 1)
+    jobs = len(objects) * len(variants) + len(robust_objects) * len(offsets) * per_offset
     bar = tqdm(total=jobs, desc="evaluating", unit="run")
     for obj, label in labels.items():
         ocfg = dataclasses.replace(base_cfg, scene=dataclasses.replace(base_cfg.scene, object=obj))
@@ -192,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
             ]
             bar.update(len(variants) - done)
             continue
-        if obj == objects[0] and offsets:  # robustness on the first object
+        if obj in robust_objects and offsets:
             for offset in offsets:
                 err = _pose_errors(args.trials, offset, np.random.default_rng(args.seed + 1000 + int(1e4 * offset)))
                 for name, pol, digest in variants:
@@ -203,6 +209,7 @@ def main(argv: list[str] | None = None) -> int:
                         per_trial = trials.measure(label, digest, ctrl, offset, err)
                         robust.append(
                             {
+                                "object": labels[obj],
                                 "variant": label,
                                 "offset_m": offset,
                                 "successes": sum(t["success"] for t in per_trial),
@@ -215,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     table = write_success_table(rows, args.out)
     print(table)
     if robust:
-        print(f"\nrobustness on {labels[objects[0]]}:\n" + write_robustness(robust, args.out))
+        print("\nrobustness:\n" + write_robustness(robust, args.out))
     print("\nwhy trials failed (per cell):\n" + write_diagnostics(rows, robust, args.out))
     meta = {
         "policies": [str(r) for r in args.policy],
@@ -224,6 +231,7 @@ def main(argv: list[str] | None = None) -> int:
         "seed": args.seed,
         "spread_m": args.spread,
         "pose_errors_m": offsets,
+        "robust_objects": robust_objects,
         "seconds": time.perf_counter() - t0,
     }
     (args.out / "evaluation.json").write_text(json.dumps(meta, indent=1))

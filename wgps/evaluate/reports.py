@@ -82,7 +82,7 @@ def _heatmap(grid: np.ndarray, policies: list[str], objects: list[str], path: Pa
 
 
 def write_robustness(rows: list[dict], out: Path) -> str:
-    """robustness.csv/.md/.png from rows {variant, offset_m, successes, trials}."""
+    """robustness.csv/.md/.png (a panel per object) from rows {object, variant, offset_m, successes, trials}."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -90,11 +90,12 @@ def write_robustness(rows: list[dict], out: Path) -> str:
 
     with open(out / "robustness.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["variant", "offset_m", "successes", "trials", "success_rate", "ci95_low", "ci95_high"])
+        w.writerow(["object", "variant", "offset_m", "successes", "trials", "success_rate", "ci95_low", "ci95_high"])
         for r in rows:
             lo, hi = wilson(r["successes"], r["trials"])
             w.writerow(
                 [
+                    r["object"],
                     r["variant"],
                     r["offset_m"],
                     r["successes"],
@@ -104,28 +105,30 @@ def write_robustness(rows: list[dict], out: Path) -> str:
                     f"{hi:.3f}",
                 ]
             )
-    variants = list(dict.fromkeys(r["variant"] for r in rows))
+    objects = list(dict.fromkeys(r["object"] for r in rows))
     offsets = sorted({r["offset_m"] for r in rows})
     lines = [
-        "| variant | " + " | ".join(f"{100 * o:.0f} cm" for o in offsets) + " |",
-        "|---" * (len(offsets) + 1) + "|",
+        "| object | variant | " + " | ".join(f"{100 * o:.0f} cm" for o in offsets) + " |",
+        "|---" * (len(offsets) + 2) + "|",
     ]
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for v in variants:
-        vr = sorted((r for r in rows if r["variant"] == v), key=lambda r: r["offset_m"])
-        rate = [r["successes"] / max(1, r["trials"]) for r in vr]
-        ci = np.array([wilson(r["successes"], r["trials"]) for r in vr])
-        x = [100 * r["offset_m"] for r in vr]
-        ax.plot(x, rate, "o-", label=v)
-        ax.fill_between(x, ci[:, 0], ci[:, 1], alpha=0.15)
-        lines.append(
-            f"| {v} | " + " | ".join(f"{r['successes']}/{r['trials']} ({rt:.0%})" for r, rt in zip(vr, rate)) + " |"
-        )
-    ax.set_xlabel("error of the given object position [cm]")
-    ax.set_ylabel("grasp success")
-    ax.set_ylim(-0.05, 1.05)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    fig, axes = plt.subplots(1, len(objects), figsize=(6 * len(objects), 4), squeeze=False)
+    for obj, ax in zip(objects, axes[0]):
+        mine = [r for r in rows if r["object"] == obj]
+        for v in dict.fromkeys(r["variant"] for r in mine):
+            vr = sorted((r for r in mine if r["variant"] == v), key=lambda r: r["offset_m"])
+            rate = [r["successes"] / max(1, r["trials"]) for r in vr]
+            ci = np.array([wilson(r["successes"], r["trials"]) for r in vr])
+            x = [100 * r["offset_m"] for r in vr]
+            ax.plot(x, rate, "o-", label=v)
+            ax.fill_between(x, ci[:, 0], ci[:, 1], alpha=0.15)
+            cells = " | ".join(f"{r['successes']}/{r['trials']} ({rt:.0%})" for r, rt in zip(vr, rate))
+            lines.append(f"| {obj} | {v} | {cells} |")
+        ax.set_title(obj)
+        ax.set_xlabel("error of the given object position [cm]")
+        ax.set_ylabel("grasp success")
+        ax.set_ylim(-0.05, 1.05)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "robustness.png", dpi=110)
     plt.close(fig)
@@ -151,7 +154,7 @@ def write_diagnostics(rows: list[dict], robust: list[dict], out: Path) -> str:
     """trials.csv (every trial of every cell) and diagnostics.md (per cell: the failure reasons and the
     mean diagnostics) from the success and robustness rows' ``per_trial`` lists; returns the table."""
     cells = [(r["policy"], r["object"], None, r.get("per_trial") or []) for r in rows]
-    cells += [(r["variant"], "", r["offset_m"], r["per_trial"]) for r in robust]
+    cells += [(r["variant"], r["object"], r["offset_m"], r["per_trial"]) for r in robust]
     keys = ["success", "reason"] + [k for k, _ in DIAGNOSTICS] + ["pushed_cm", "slip_mm"]
     with open(out / "trials.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -167,9 +170,7 @@ def write_diagnostics(rows: list[dict], robust: list[dict], out: Path) -> str:
         counts = [sum(t["reason"] == reason for t in trials) for reason in REASONS]
         means = [f"{np.mean([t[k] for t in trials]):.1f}" for k, _ in DIAGNOSTICS]
         where = "" if offset is None else f"{100 * offset:.0f} cm"
-        lines.append(
-            f"| {variant} | {obj or '(robustness)'} | {where} | " + " | ".join(map(str, counts + means)) + " |"
-        )
+        lines.append(f"| {variant} | {obj} | {where} | " + " | ".join(map(str, counts + means)) + " |")
     table = "\n".join(lines)
     (out / "diagnostics.md").write_text(
         "Why trials failed, per cell (counts of each outcome), and the mean final eef error, offset of the grasp\n"
