@@ -97,3 +97,33 @@ def test_condition_info_charges_a_failed_grasp_and_keeps_the_initial_state():
     # The initial state: the samples' mean and spread, floored by initial_state_var.
     assert np.allclose(info.x0mu, x[:, 0].mean(axis=0))
     assert np.allclose(info.x0sigma, np.cov(x[:, 0].T, bias=True) + 1e-4 * np.eye(32))
+
+
+def test_conditions_are_drawn_afresh_like_the_test_placements():
+    """``placements = "random"``: every iteration its own placements (within the spread, any yaw) for
+    ``objects_per_iteration`` objects drawn at random; the same seed draws the same; samples per
+    condition held per object, or split with ``sample_split = "shared"``."""
+    from wgps.algorithm import Algorithm
+    from wgps.config import PROJECT_ROOT, WorldConfig, load_config
+
+    path = PROJECT_ROOT / "configs" / "mdgps_primitives.toml"
+    cfg = load_config(WorldConfig, path)
+    algo = Algorithm(cfg)
+    assert algo.M == 15 * 3 and algo.N == 3
+    draws = []
+    for _ in range(3):
+        active = algo.draw_conditions()
+        assert len(active) == 9 and len(algo.active_objects()) == 3
+        placements = np.array([algo.conditions[m].placement for m in active])
+        assert (
+            np.abs(placements[:, :2]).max() <= 0.05
+            and (0 <= placements[:, 2]).all()
+            and (placements[:, 2] < np.pi).all()
+        )
+        draws.append((active, placements))
+    assert not np.allclose(draws[0][1], draws[1][1])
+    assert len({tuple(a) for a, _ in draws}) > 1, "the objects of an iteration are drawn, not fixed"
+    again = Algorithm(cfg)
+    active = again.draw_conditions()
+    assert active == draws[0][0] and np.array_equal([again.conditions[m].placement for m in active], draws[0][1])
+    assert Algorithm(load_config(WorldConfig, path, ["algorithm.sample_split=shared"])).N == 2  # 3 / 3, at least 2
