@@ -86,6 +86,27 @@ def test_batched_worlds_match_single_world():
         assert np.abs(xs[0] - xb[i]).max() < 1e-5
 
 
+def test_captured_substeps_replay_the_same_numbers():
+    """``sim.graph_capture``: the substep loop replayed from a Warp graph gives the plain loop's state
+    bit for bit, through contact (fingers and object on the table), odd substep counts (the two state
+    buffers alternate: a graph each) and a reset in between."""
+    rng = np.random.default_rng(3)
+    torques = rng.normal(0.0, 3.0, size=(6, 2, 7))
+    conds = np.array([[0.0, 0.0, 0.0], [0.03, -0.02, 0.4]])
+    runs = []
+    for capture in ("true", "false"):
+        w = make_world(2, f"sim.graph_capture={capture}", "sim.substeps=3")
+        states = []
+        for _ in range(2):
+            w.reset(conds)
+            states += [w.step(u) for u in torques]
+        states.append(w.state_0.body_q.numpy())
+        runs.append((states, len(w._graphs)))
+    (captured, graphs), (plain, _) = runs
+    assert graphs == 2  # one per starting buffer
+    assert all(np.array_equal(a, b) for a, b in zip(captured, plain))
+
+
 def test_image_shows_the_object(cylinder_world):
     w = cylinder_world
     w.reset()

@@ -169,7 +169,11 @@ class World:
         self.contacts = self.collision.contacts()
         self.state_0 = self.model.state()
         self.state_1 = self.model.state()
+        self._first_state = self.state_0
         self.control = self.model.control()
+        #: Warp graphs of :meth:`simulate`'s substep loop, by (substeps, collide_every, starting buffer).
+        self._graphs: dict[tuple, object] = {}
+        self._ran_plain: set[tuple] = set()
         d = self.device
         self._u = wp.zeros((W, DQ), dtype=float, device=d)
         self._gravity = wp.zeros(self.model.joint_dof_count, dtype=float, device=d)
@@ -393,7 +397,39 @@ class World:
 
     def simulate(self, substeps: int, collide_every: int = 1):
         """Advance one control step of ``substeps`` physics substeps with the current control,
-        detecting contacts every ``collide_every`` substeps."""
+        detecting contacts every ``collide_every`` substeps.
+
+        With ``sim.graph_capture`` the loop's launches are captured into a Warp graph on its second
+        call (the first loads the kernels) and replayed after: the same kernels on the same buffers,
+        so the same numbers, without the per-launch overhead that dominates at tens of worlds. Every
+        input is read from buffers written in place (control, gains, materials), so a replay sees them.
+        """
+        if self.cfg.sim.graph_capture:
+            # The loop swaps the two state buffers: an odd count starts from either, one graph each.
+            key = (substeps, collide_every, self.state_0 is self._first_state)
+            graph = self._graphs.get(key)
+            if graph is None and key in self._ran_plain:
+                with wp.ScopedCapture(device=self.device) as capture:
+                    self._substeps(substeps, collide_every)  # records the launches, runs nothing
+                graph = self._graphs[key] = capture.graph
+                wp.capture_launch(graph)
+            elif graph is not None:
+                self._swaps(substeps)
+                wp.capture_launch(graph)
+            else:
+                self._ran_plain.add(key)
+                self._substeps(substeps, collide_every)
+        else:
+            self._substeps(substeps, collide_every)
+        if self.recorder is not None:
+            self.recorder.frame()
+
+    def _swaps(self, substeps: int) -> None:
+        """The buffer swaps of :meth:`_substeps` alone (a replayed graph did the work)."""
+        if substeps % 2:
+            self.state_0, self.state_1 = self.state_1, self.state_0
+
+    def _substeps(self, substeps: int, collide_every: int) -> None:
         dt = self.dt / substeps
         for i in range(substeps):
             self.state_0.clear_forces()
@@ -401,8 +437,6 @@ class World:
                 self.collide(self.state_0)
             self.solver.step(self.state_0, self.state_1, self.control, self.contacts, dt)
             self.state_0, self.state_1 = self.state_1, self.state_0
-        if self.recorder is not None:
-            self.recorder.frame()
 
     def _compute_gravity(self):
         self.gravity_into(self.state_0, self._gravity)
