@@ -219,6 +219,7 @@ def pretrained_vision(cfg: WorldConfig, progress: bool = True):
         "stage": cfg.scene.stage,
         "seed": cfg.seed,
     }
+    scene["sim"].pop("graph_capture")  # how the substeps are launched changes no number
     dataset = (v.images, scene, ARM_SPREAD.tolist(), PLACE_SPREAD, v.objects, REACH_FRACTION, REACH_NOISE)
     data_dir = root / f"dataset_{_key(*dataset)}"
     conv1 = Path(v.conv1_init) if v.conv1_init else None
