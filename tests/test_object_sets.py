@@ -18,7 +18,8 @@ def test_part_set_expands_to_its_parts():
 
 
 def test_unknown_name_is_one_readable_error():
-    with pytest.raises(WgpsError, match=r"unknown object 'bogus': .*cylinder.*parts-dev, parts-test.*\.stl"):
+    sets = "parts-dev, parts-primitives, parts-test"
+    with pytest.raises(WgpsError, match=rf"unknown object 'bogus': .*cylinder.*{sets}.*\.stl"):
         object_list("cylinder,bogus")
     with pytest.raises(WgpsError, match="names no object"):
         object_list(" , ")

@@ -77,8 +77,8 @@ def object_list(text: str) -> list[str]:
     objects = list(dict.fromkeys(split_objects(text)))
     if not objects:
         raise WgpsError(
-            "--objects names no object: give catalogue names, mesh paths or part sets (parts-dev, parts-test), "
-            "comma-separated"
+            "--objects names no object: give catalogue names, mesh paths or part sets (parts-test, "
+            "parts-primitives:box, ...), comma-separated"
         )
     return objects
 
@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--objects",
         default="cylinder,cube,sphere,duck,nut,mechanical_part",
-        help="comma-separated catalogue names, mesh/USD paths or part sets (parts-dev, parts-test)",
+        help="comma-separated catalogue names, mesh/USD paths or part sets (parts-test, parts-primitives:box, ...)",
     )
     p.add_argument("--trials", type=int, default=10, help="random placements per object")
     p.add_argument("--seed", type=int, default=0)
