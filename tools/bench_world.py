@@ -3,12 +3,15 @@
     python tools/bench_world.py [--worlds 1,10,100] [--steps 20] [--json] [--section.key value ...]
 
 A control step is one 40 Hz torque command (sim.substeps physics substeps, with collision detection
-every substep). Random torques keep the arm moving; the first step of each batch is a warm-up.
+every substep). Random torques keep the arm moving; the first two steps of each batch are a warm-up
+(the second captures the substep graph). Each batch runs with ``sim.graph_capture`` as configured
+and with it off, in the same run: the speed-up of replaying the captured graph.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -27,7 +30,8 @@ def bench_steps(cfg, worlds: int, steps: int) -> dict:
 
     world = World(cfg, num_worlds=worlds)
     rng = np.random.default_rng(0)
-    world.step(rng.normal(0, 2.0, (worlds, 7)))
+    for _ in range(2):
+        world.step(rng.normal(0, 2.0, (worlds, 7)))
     t0 = time.perf_counter()
     for _ in range(steps):
         world.step(rng.normal(0, 2.0, (worlds, 7)))
@@ -58,16 +62,23 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_config(WorldConfig, args.config, overrides)
     result = {"device": cfg.sim.device, "substeps": cfg.sim.substeps, "control_hz": cfg.sim.control_hz, "batches": []}
     render_world = None
+    plain_cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, graph_capture=False))
     for w in [int(v) for v in args.worlds.split(",")]:
         r = bench_steps(cfg, w, args.steps)
         world = r.pop("world")
+        plain = bench_steps(plain_cfg, w, args.steps)
+        plain.pop("world")
+        r["graph_capture"] = cfg.sim.graph_capture
+        r["ms_per_control_step_plain"] = plain["ms_per_control_step"]
+        r["speedup_over_plain"] = plain["ms_per_control_step"] / r["ms_per_control_step"]
         if render_world is None or w == 10:
             render_world = world
         result["batches"].append(r)
         if not args.json:
             print(
                 f"{w:>5} worlds: {r['ms_per_control_step']:8.1f} ms per control step, "
-                f"{r['world_steps_per_s']:8.0f} world-steps/s",
+                f"{r['world_steps_per_s']:8.0f} world-steps/s (capture {'on' if cfg.sim.graph_capture else 'off'}; "
+                f"plain launches {plain['ms_per_control_step']:.1f} ms, x{r['speedup_over_plain']:.2f})",
                 flush=True,
             )
     result["ms_per_image"] = bench_render(render_world, 3)
