@@ -1,6 +1,6 @@
 """Vision pre-training: a rendered dataset of primitive shapes with the arm at random or reaching, and the net.
 
-    python -m wgps.policy.vision [--config configs/world.toml] [--images 2000] [--epochs 20]
+    python -m wgps.policy.vision [--config configs/world.toml] [--images 3000] [--epochs 30]
                                  [--out runs/vision] [--conv1-init PATH]   (or --vision.KEY VALUE)
 
 The dataset: each image shows one object of ``vision.objects`` (by default the three catalogue
