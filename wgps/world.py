@@ -408,14 +408,14 @@ class World:
             # The loop swaps the two state buffers: an odd count starts from either, one graph each.
             key = (substeps, collide_every, self.state_0 is self._first_state)
             graph = self._graphs.get(key)
-            if graph is None and key in self._ran_plain:
-                with wp.ScopedCapture(device=self.device) as capture:
-                    self._substeps(substeps, collide_every)  # records the launches, runs nothing
-                graph = self._graphs[key] = capture.graph
-                wp.capture_launch(graph)
-            elif graph is not None:
+            if graph is not None:
                 self._swaps(substeps)
                 wp.capture_launch(graph)
+            elif key in self._ran_plain:
+                with wp.ScopedCapture(device=self.device) as capture:
+                    self._substeps(substeps, collide_every)  # records the launches (and the swaps), runs nothing
+                self._graphs[key] = capture.graph
+                wp.capture_launch(capture.graph)
             else:
                 self._ran_plain.add(key)
                 self._substeps(substeps, collide_every)

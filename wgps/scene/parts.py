@@ -30,7 +30,8 @@ The ``primitives`` set (``parts-primitives``, seed 3, 4 per family) is what poli
 * ``cylinder`` (standing), ``box`` (upright, footprint sides drawn apart) and ``sphere`` (a
   faceted ball, an icosphere of 80 faces): 20-100 mm tall, 20-80 mm wide (diameter or each footprint side), each
   in a random colour away from red, a density in 200-8,000 kg/m^3 (foam to steel), the same
-  20-300 g mass rule; drawn standing, not put in a resting pose.
+  20-300 g mass rule. Cylinders and boxes stay standing as drawn; a ball is set down on a face (its
+  most probable resting pose, :func:`rest`), or it rolls away.
 
 Sizes and masses. A part's parameters are drawn uniformly in its family's ranges; it is then put in
 its most stable resting pose (:func:`rest`) and kept only if it is 10-100 mm across (the larger
@@ -68,6 +69,7 @@ MANIFEST = "manifest.json"
 FAMILIES = ("nut", "washer", "flange", "bolt", "gear", "bracket", "blob")
 #: Primitive shapes of varied size and proportion, standing: what policies train on.
 PRIMITIVE_FAMILIES = ("cylinder", "box", "sphere")
+ALL_FAMILIES = FAMILIES + PRIMITIVE_FAMILIES
 #: Default seeds of the checked-in sets.
 SET_SEEDS = {"dev": 1, "test": 2, "primitives": 3}
 #: The families of each set, and its default count per family.
@@ -522,13 +524,13 @@ def _rounded(params: dict) -> dict:
 
 def part_seed(set_seed: int, family: str, index: int) -> int:
     """The seed of one part: it alone reproduces the part (``make_part(family, seed, index)``)."""
-    return 10_000 * set_seed + 1000 * (FAMILIES + PRIMITIVE_FAMILIES).index(family) + index
+    return 10_000 * set_seed + 1000 * ALL_FAMILIES.index(family) + index
 
 
 def make_part(family: str, seed: int, index: int, name: str = "", tries: int = 1000) -> Part:
     """Draw one part of ``family`` from ``seed`` (see the module docstring for the ranges and the mass rule)."""
     makers = {"nut": nut, "washer": washer, "flange": flange, "gear": gear, "bracket": bracket}
-    makers |= {"cylinder": cylinder, "box": box, "sphere": sphere}
+    makers |= {"cylinder": cylinder, "box": box, "sphere": sphere}  # bolt and blob also take the index
     rng = np.random.default_rng(seed)
     for _ in range(tries):
         if family in makers:
@@ -538,8 +540,7 @@ def make_part(family: str, seed: int, index: int, name: str = "", tries: int = 1
         elif family == "blob":
             solid, variant, params = blob(rng, index)
         else:
-            known = ", ".join(FAMILIES + PRIMITIVE_FAMILIES)
-            raise PartError(f"unknown part family {family!r} (one of {known})")
+            raise PartError(f"unknown part family {family!r} (one of {', '.join(ALL_FAMILIES)})")
         mesh = _from_manifold(solid)
         if not mesh.is_watertight or not mesh.is_volume:
             continue
