@@ -128,6 +128,23 @@ def test_resume_continues_where_it_stopped(tmp_path):
 
 
 @pytest.mark.slow
+def test_a_finished_run_extends_to_more_iterations(tmp_path):
+    """One iteration (run to the end, final evaluation included), then ``--resume`` with two: the same
+    metrics as two in one go; fewer iterations than completed are refused in one line."""
+    two = TINY[:]
+    two[two.index("--algorithm.iterations") + 1] = "2"
+    full, short = tmp_path / "full", tmp_path / "short"
+    assert run("--out", str(full), *two).returncode == 0
+    assert run("--out", str(short), *TINY).returncode == 0
+    r = run("--out", str(short), *two, "--resume")
+    assert r.returncode == 0 and "resuming" in r.stdout, r.stderr[-2000:]
+    assert _rows(full) == _rows(short)
+    assert json.loads((short / "config.json").read_text())["algorithm"]["iterations"] == 2
+    fewer = run("--out", str(short), *TINY, "--resume")
+    assert fewer.returncode == 2 and "must be at least 2" in fewer.stderr and "Traceback" not in fewer.stderr
+
+
+@pytest.mark.slow
 def test_mdgps_smoke_resume_and_policy(tmp_path):
     """MDGPS end to end on a tiny config, killed after one iteration and resumed: same metrics, same
     policy; the run folder has the policy, its config snapshot and a recording of its rollout."""

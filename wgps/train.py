@@ -12,7 +12,8 @@ config snapshot, code version) and ``recordings/<object>.usda`` (the final polic
 grasp; ``<object>`` is a catalogue name or a path's file stem). ``algorithm.objects`` takes catalogue
 names, mesh/USD paths (anywhere) and generated part sets ("parts-dev", "parts-test": every part of
 ``scenes/parts/<set>``); a name that is none of these ends the run before any work. ``--resume``
-continues from the last complete iteration; a folder that holds a run of another config is refused.
+continues from the last complete iteration, and may extend the run (``--resume --algorithm.iterations 30``);
+a folder that holds a run of another config is refused.
 """
 
 from __future__ import annotations
@@ -143,11 +144,23 @@ class RunFolder:
             old = to_dict(from_snapshot(WorldConfig, json.loads(snapshot.read_text())))
         except (OSError, ValueError, WgpsError):
             old = None
-        if old != cfg_dict:
-            raise WgpsError(f"{out} holds a run of another config: use another --out, or the same config to --resume")
+        if old is None or _without_iterations(old) != _without_iterations(cfg_dict):
+            raise WgpsError(
+                f"{out} holds a run of another config: use another --out, or the same config to --resume "
+                "(only algorithm.iterations may change)"
+            )
         if not resume:
             raise WgpsError(f"{out} already holds a run: pass --resume to continue it, or choose another --out")
-        return self._read_checkpoint()
+        ckpt = self._read_checkpoint()
+        done = ckpt["iteration"] + 1
+        wanted = cfg_dict["algorithm"]["iterations"]
+        if wanted < done:
+            raise WgpsError(
+                f"{out} has completed {done} iterations: --algorithm.iterations must be at least {done} to resume it"
+            )
+        if old != cfg_dict:  # a longer (or shorter, still reached) run of the same training
+            self._write_snapshot(cfg_dict)
+        return ckpt
 
     def _write_snapshot(self, cfg_dict: dict) -> None:
         atomic_write(self.out / "config.json", json.dumps(cfg_dict, indent=1))
@@ -190,6 +203,12 @@ class RunFolder:
                 f"warning: could not write the metrics files in {self.out}: {type(exc).__name__}: {exc}",
                 file=sys.stderr,
             )
+
+
+def _without_iterations(cfg_dict: dict) -> dict:
+    """The config without ``algorithm.iterations``: that key only says where the run stops, so a resumed
+    run may extend it (the iterations before are the same either way)."""
+    return {**cfg_dict, "algorithm": {k: v for k, v in cfg_dict["algorithm"].items() if k != "iterations"}}
 
 
 def make_algorithm(cfg: WorldConfig, progress: bool = True):
