@@ -127,3 +127,17 @@ def test_conditions_are_drawn_afresh_like_the_test_placements():
     active = again.draw_conditions()
     assert active == draws[0][0] and np.array_equal([again.conditions[m].placement for m in active], draws[0][1])
     assert Algorithm(load_config(WorldConfig, path, ["algorithm.sample_split=shared"])).N == 2  # 3 / 3, at least 2
+
+
+def test_checkpoints_name_project_parts_relative_to_the_project():
+    """A run resumes from another checkout (a worktree, a moved clone): the checkpoint keeps a part inside
+    the project relative to its root, and reads it back as this checkout's path."""
+    from wgps.algorithm import _local, _portable
+    from wgps.config import PROJECT_ROOT
+
+    part = PROJECT_ROOT / "scenes/parts/primitives/primitives_box_0.usda"
+    assert part.is_file()
+    assert _portable(str(part)) == "scenes/parts/primitives/primitives_box_0.usda"
+    assert _local(_portable(str(part))) == str(part)
+    for kept in ("cylinder", "/elsewhere/part.stl"):  # catalogue names and a user's own files stay as given
+        assert _portable(kept) == kept and _local(kept) == kept

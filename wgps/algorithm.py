@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from wgps.config import PROJECT_ROOT
 from wgps.controller import Controller, LinearGaussianController, StackedController
 from wgps.cost import GraspCost
 from wgps.dynamics import Dynamics, make_dynamics
@@ -386,10 +387,10 @@ class Algorithm:
         dynamics = {}
         for m, s in enumerate(self.states):
             if s.dynamics is not None:
-                key = f"object:{self.conditions[m].object}" if s.dynamics.shared else m
+                key = f"object:{_portable(self.conditions[m].object)}" if s.dynamics.shared else m
                 dynamics[key] = s.dynamics.state_dict()
         return {
-            "conditions": [(c.object, c.placement) for c in self.conditions],
+            "conditions": [(_portable(c.object), c.placement) for c in self.conditions],
             "K": np.stack([s.controller.K for s in self.states]),
             "k": np.stack([s.controller.k for s in self.states]),
             "pol_covar": np.stack([s.controller.pol_covar for s in self.states]),
@@ -405,11 +406,17 @@ class Algorithm:
         }
 
     def load_state_dict(self, state: dict) -> None:
-        saved = [Condition(o, tuple(p)) for o, p in state["conditions"]]
+        saved = [Condition(_local(o), tuple(p)) for o, p in state["conditions"]]
         # Random placements are the checkpoint's own: only the objects must match the config's.
         same = (lambda c: c.object) if self.cfg.algorithm.placements == "random" else (lambda c: c)
-        if [same(c) for c in saved[: self.M]] != [same(c) for c in self.conditions]:
-            raise WgpsError("the checkpoint's conditions differ from the config's: it belongs to another run")
+        for c_saved, c_cfg in zip(saved[: self.M], self.conditions, strict=False):
+            if same(c_saved) != same(c_cfg):
+                raise WgpsError(
+                    f"the checkpoint's conditions differ from the config's ({c_saved} against {c_cfg}): "
+                    "it belongs to another run"
+                )
+        if len(saved) < self.M:
+            raise WgpsError("the checkpoint has fewer conditions than the config: it belongs to another run")
         self.conditions[: self.M] = saved[: self.M]
         for c in saved[self.M :]:
             self.add_condition(c.object, c.placement)
@@ -419,7 +426,7 @@ class Algorithm:
             s.eta = float(state["eta"][m])
             s.prev = state["prev"][m]
         for key, d in state["dynamics"].items():
-            m = self._objects[key.split(":", 1)[1]].conditions[0] if isinstance(key, str) else key
+            m = self._objects[_local(key.split(":", 1)[1])].conditions[0] if isinstance(key, str) else key
             self.dynamics(m).load_state_dict(d)
         self.samples_used = state["samples_used"]
         self.rng.bit_generator.state = state["rng"]
@@ -427,6 +434,22 @@ class Algorithm:
         if "condition_rng" in state:  # checkpoints written before conditions were drawn per iteration lack it
             self.condition_rng.bit_generator.state = state["condition_rng"]
             self.active = list(state["active"])
+
+
+def _portable(obj: str) -> str:
+    """An object as a checkpoint keeps it: a path inside the project relative to the project root, so
+    the run resumes from another checkout (a git worktree, a moved clone); anything else as given."""
+    p = Path(obj)
+    if p.is_absolute():
+        with contextlib.suppress(ValueError):
+            return p.relative_to(PROJECT_ROOT).as_posix()
+    return obj
+
+
+def _local(obj: str) -> str:
+    """The inverse of ``_portable`` in this checkout."""
+    p = PROJECT_ROOT / obj
+    return str(p) if not Path(obj).is_absolute() and p.exists() else obj
 
 
 class TrajOptAlgorithm(Algorithm):
