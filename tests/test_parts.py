@@ -131,6 +131,8 @@ def test_part_is_plausible_and_loads(set_name, entry):
     # and weighs) projects inside the support polygon.
     assert parts.support_margin(mesh) > 0.0
     assert parts.support_margin(mesh.convex_hull) > 0.0
+    # ...with room to spare: a pose that tips at 1.4 deg (the first test_blob_0) tumbled at rest.
+    assert parts.tipping_angle(mesh.convex_hull) > 5.0
 
     assert resolve_object(str(usd)) == (usd.stem, str(usd.resolve()))
     assert resolve_object(str(stl), 1.0, entry["mass"])[0] == stl.stem

@@ -457,18 +457,26 @@ def standing(mesh):
     return mesh
 
 
-def rest(mesh):
-    """``mesh`` in its most probable resting pose, longer footprint side along x, bottom centre at 0.
+MIN_TIP_DEG = 10.0
+"""A resting pose must tip at least this far [deg] before its centre of mass passes a support edge: the
+tilt the grasp table calls a tumble. Below it contact jitter at rest tips the part into another pose."""
 
-    The pose is trimesh's most probable stable pose (``compute_stable_poses``, no centre-of-mass
-    perturbation: deterministic), the yaw the one that makes the footprint's minimum-area rectangle
-    axis-aligned, as ``tools/make_objects.py`` does for the SO-100 part.
+
+def rest(mesh):
+    """``mesh`` in a stable resting pose, longer footprint side along x, bottom centre at 0.
+
+    The pose is the most probable of trimesh's stable poses (``compute_stable_poses``, no
+    centre-of-mass perturbation: deterministic) that tips at least :data:`MIN_TIP_DEG` (see
+    :func:`tipping_angle`), else the one that tips furthest; the yaw the one that makes the footprint's
+    minimum-area rectangle axis-aligned, as ``tools/make_objects.py`` does for the SO-100 part.
     """
     import trimesh
 
     transforms, _probabilities = trimesh.poses.compute_stable_poses(mesh, sigma=0.0, n_samples=1)
+    angles = [tipping_angle(mesh.copy().apply_transform(t)) for t in transforms]
+    steady = [k for k, a in enumerate(angles) if a >= MIN_TIP_DEG]
     mesh = mesh.copy()
-    mesh.apply_transform(transforms[0])
+    mesh.apply_transform(transforms[steady[0] if steady else int(np.argmax(angles))])
     to_rect, rect = trimesh.bounds.oriented_bounds_2D(mesh.convex_hull.vertices[:, :2])
     yaw = np.eye(4)
     yaw[:2, :2] = to_rect[:2, :2]
@@ -493,6 +501,13 @@ def support_margin(mesh, tol: float = 1e-5) -> float:
         return -float(polygon.distance(com)) if polygon.distance(com) > 0 else 0.0
     distance = float(polygon.exterior.distance(com))
     return distance if polygon.contains(com) else -distance
+
+
+def tipping_angle(mesh, tol: float = 1e-5) -> float:
+    """How far [deg] ``mesh``, as it lies, must tip about its nearest support edge before its centre of
+    mass passes over it: atan(support margin / centre-of-mass height); negative when it already has."""
+    margin = support_margin(mesh, tol)
+    return math.degrees(math.atan2(margin, float(mesh.center_mass[2] - mesh.vertices[:, 2].min())))
 
 
 def _density_range(family: str) -> tuple[float, float]:
