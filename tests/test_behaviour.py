@@ -95,7 +95,7 @@ def _holds(got, expected) -> bool:
 
 def run_and_summarise(name: str, tmp: Path) -> dict:
     out = tmp / name
-    args = RUNS[name] + ["--out", str(out)]
+    args = RUNS[name] + ["--out", str(out), "--workers", "1"]
     if name.startswith("mdgps"):
         args += ["--vision.dir", str(tmp / "vision")]
     r = subprocess.run([sys.executable, "-m", "wgps.train", *args], cwd=ROOT, capture_output=True, text=True)

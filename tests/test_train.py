@@ -33,7 +33,11 @@ TINY = [
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "wgps.train", *args], cwd=PROJECT_ROOT, capture_output=True, text=True)
+    """``python -m wgps.train`` with ``args``, in this process's place (one worker unless ``args`` say)."""
+    workers = [] if "--workers" in args else ["--workers", "1"]
+    return subprocess.run(
+        [sys.executable, "-m", "wgps.train", *workers, *args], cwd=PROJECT_ROOT, capture_output=True, text=True
+    )
 
 
 @pytest.mark.slow
@@ -211,7 +215,7 @@ def _train_until_done(out, args, env=None):
     import os
 
     r = subprocess.run(
-        [sys.executable, "-m", "wgps.train", "--out", str(out), *args],
+        [sys.executable, "-m", "wgps.train", "--workers", "1", "--out", str(out), *args],
         cwd=PROJECT_ROOT,
         capture_output=True,
         text=True,
@@ -301,3 +305,20 @@ def test_mdgps_with_believed_pose_errors_resumes_exactly(tmp_path):
     # without errors. The policy learns from another observation, so its S-step loss differs.
     assert _rows(full, ("mean_cost",))[0] == _rows(plain, ("mean_cost",))[0]
     assert _rows(full, ("sstep_loss",)) != _rows(plain, ("sstep_loss",))
+
+
+@pytest.mark.slow
+def test_two_ray_workers_give_the_numbers_of_one(tmp_path):
+    """Two objects (a job each, so each of two Ray actors runs one) train to the same metrics and
+    final controllers as the same run in this process: a job's noise comes from its own seed."""
+    args = TINY[:]
+    args[args.index("--algorithm.iterations") + 1] = "2"
+    args += ["--algorithm.objects", '["cylinder", "cube"]']
+    one, two = tmp_path / "one", tmp_path / "two"
+    r = run("--out", str(one), *args, "--workers", "1")
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = run("--out", str(two), *args, "--workers", "2")
+    assert r.returncode == 0, r.stderr[-3000:]
+    keys = ("mean_cost", "final_eef_distance_m", "kl", "eta", "grasp_success")
+    assert _rows(one, keys) == _rows(two, keys)
+    assert _behaviour(one) == _behaviour(two)

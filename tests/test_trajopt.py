@@ -147,9 +147,12 @@ def test_tiny_trajopt_run_lowers_cost(tmp_path):
         ],
     )
     algo = TrajOptAlgorithm(cfg)
+    before = algo.evaluate()["final_eef_distance_m"]
     first = algo.iteration(0)
     second = algo.iteration(1)
     third = algo.iteration(2)
     assert third.mean_cost < first.mean_cost
-    assert third.final_eef_distance_m < first.final_eef_distance_m
+    # In 12 steps (0.3 s) the action noise moves the gripper about as much as 3 iterations do: the
+    # noise-free rollouts of the initial and the improved controllers tell them apart.
+    assert algo.evaluate()["final_eef_distance_m"] < before
     assert second.samples_used == 6

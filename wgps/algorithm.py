@@ -33,12 +33,13 @@ import numpy as np
 from wgps.config import PROJECT_ROOT
 from wgps.controller import Controller, LinearGaussianController, StackedController
 from wgps.cost import GraspCost
-from wgps.dynamics import Dynamics, make_dynamics
+from wgps.dynamics import Dynamics
 from wgps.errors import WgpsError
-from wgps.evaluate.trials import TrialResult, final_eef_distance, run_trials
+from wgps.evaluate.trials import TrialResult, final_eef_distance
 from wgps.samples import Samples
 from wgps.scene.parts import expand_objects
 from wgps.trajopt import TrajInfo, estimate_cost, init_controller, new_step_multiplier, update
+from wgps.workers import Job, JobResult, Pool
 from wgps.world import DX, World, random_conditions
 
 
@@ -59,6 +60,9 @@ class IterationStats:
     t_trajopt: float
     t_total: float
     samples_used: int
+    t_workers: float = 0.0
+    """Wall time of the iteration's jobs [s] (:mod:`wgps.workers`); t_sample, t_grasp and t_dynamics add
+    up the jobs' own times, over every worker."""
 
 
 @dataclass(frozen=True)
@@ -82,18 +86,18 @@ class ConditionState:
     """The KL constraint's dual variable (the next search starts there)."""
     prev: tuple[LinearGaussianController, TrajInfo, float] | None = None
     """Last iteration's (KL reference, TrajInfo, mean grasp cost), for the step adjustment."""
-    dynamics: Dynamics | None = None
-    """The dynamics model fitted for this condition (built on first use; shared ones serve an object's conditions)."""
+    dynamics_state: dict = dataclasses.field(default_factory=dict)
+    """What this condition's dynamics model keeps between fits (``Dynamics.state_dict``; the worker
+    that fits it next loads it first)."""
 
 
 @dataclass
 class _Object:
-    """One object's conditions and the World that samples them (conditions x samples worlds)."""
+    """One object's conditions; a job samples them all in one World (conditions x samples worlds)."""
 
-    cfg: object
+    index: int
+    """Its place in the expanded object list (part of its jobs' noise seeds)."""
     conditions: list[int] = dataclasses.field(default_factory=list)
-    world: World | None = None
-    shared_dynamics: Dynamics | None = None
 
 
 def condition_info(
@@ -140,7 +144,7 @@ class Algorithm:
     needs_images = False
     """Whether samples carry camera images (the S-step trains on them)."""
 
-    def __init__(self, cfg, rng: np.random.Generator | None = None, progress: bool = False):
+    def __init__(self, cfg, rng: np.random.Generator | None = None, progress: bool = False, pool: Pool | None = None):
         self.cfg = cfg
         a = cfg.algorithm
         self.T = cfg.sim.horizon
@@ -162,12 +166,17 @@ class Algorithm:
                 self._append(name, placement)
         self.active = list(range(self.M))
         """The conditions of the current iteration (:meth:`draw_conditions`)."""
-        w0 = self.world(objects[0])
+        self.pool = pool or Pool(cfg)
+        """Where the jobs run (:mod:`wgps.workers`): in this process, or on Ray actors."""
+        w0 = World(self._object_cfg(objects[0]), num_worlds=1)
+        if self.pool.local is not None:
+            self.pool.local.adopt(objects[0], w0)
         inertia = np.diag(w0.mass_matrix()[0])
         # Controllers are never changed in place, so every condition may start from one object.
         self._initial_controller = init_controller(self.T, DX, w0.initial_q, inertia, cfg.trajopt)
         self.states = [ConditionState(self._initial_controller) for _ in self.conditions]
         self.rng = rng or np.random.default_rng(cfg.seed)
+        """The S-step's stream (the samples' noise comes from per-job seeds, :meth:`noise_seed`)."""
         # Believed-pose errors come from their own stream, so switching them on leaves every other draw as it was.
         self.pose_rng = np.random.default_rng([cfg.seed, 1])
         self.condition_rng = np.random.default_rng([cfg.seed, 2])
@@ -181,12 +190,13 @@ class Algorithm:
         """The number of conditions."""
         return len(self.conditions)
 
+    def _object_cfg(self, name: str):
+        return dataclasses.replace(self.cfg, scene=dataclasses.replace(self.cfg.scene, object=name))
+
     def _append(self, name: str, placement) -> int:
         obj = self._objects.get(name)
         if obj is None:
-            obj = self._objects[name] = _Object(
-                dataclasses.replace(self.cfg, scene=dataclasses.replace(self.cfg.scene, object=name))
-            )
+            obj = self._objects[name] = _Object(len(self._objects))
         m = len(self.conditions)
         self.conditions.append(Condition(name, tuple(float(v) for v in placement)))
         obj.conditions.append(m)
@@ -218,29 +228,6 @@ class Algorithm:
     def active_objects(self) -> list[str]:
         """The objects of the current iteration's conditions, in their order."""
         return list(dict.fromkeys(self.conditions[m].object for m in self.active))
-
-    def world(self, name: str) -> World:
-        """The World sampling object ``name``'s conditions (rebuilt, nothing reloaded, when conditions were added)."""
-        obj = self._objects[name]
-        size = len(obj.conditions) * self.N
-        if obj.world is None:
-            obj.world = World(obj.cfg, num_worlds=size)
-        elif obj.world.num_worlds != size:
-            obj.world = obj.world.replica(size)
-        return obj.world
-
-    def dynamics(self, m: int) -> Dynamics:
-        """Condition ``m``'s dynamics model."""
-        state = self.states[m]
-        if state.dynamics is None:
-            obj = self._objects[self.conditions[m].object]
-            if obj.shared_dynamics is not None:
-                state.dynamics = obj.shared_dynamics
-            else:
-                state.dynamics = make_dynamics(obj.cfg, self.world(self.conditions[m].object), self.T)
-                if state.dynamics.shared:
-                    obj.shared_dynamics = state.dynamics
-        return state.dynamics
 
     def placements(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """The worlds of object ``name``: their placements [W, 3] and condition indices [W]."""
@@ -289,35 +276,55 @@ class Algorithm:
         yaw = self.pose_rng.uniform(-a.pose_error_yaw, a.pose_error_yaw, n)
         return np.stack([r * np.cos(angle), r * np.sin(angle), np.zeros(n)], axis=1), yaw
 
-    def draw_samples(
-        self, itr: int | None, noisy: bool = True, recording_dir: Path | None = None
-    ) -> dict[str, TrialResult]:
-        """Samples of the iteration's conditions (the final evaluation, ``itr = None``: of every condition),
-        grasp outcomes included, per object (training draws believed-pose errors, :meth:`pose_errors`;
-        the final evaluation gives the true pose)."""
+    def noise_seed(self, name: str, itr: int | None) -> tuple[int, ...]:
+        """The seed of the action noise of object ``name``'s job at iteration ``itr`` (None: the final
+        evaluation): a function of the run's seed, the iteration and the object alone, so a job gives the
+        same samples on any worker."""
+        return (self.cfg.seed, 3, 0 if itr is None else itr + 1, self._objects[name].index)
+
+    def run_jobs(self, itr: int | None, noisy: bool = True, recording_dir: Path | None = None) -> dict[str, JobResult]:
+        """One job per object of the iteration (the final evaluation, ``itr = None``: of every object), run
+        on the pool: samples with grasp outcomes and, when training, each condition's dynamics fit and
+        cost expansion (training draws believed-pose errors, :meth:`pose_errors`; the final evaluation
+        gives the true pose)."""
         from wgps.recording import recording_path
 
-        out = {}
+        jobs = []
         for name in self._objects if itr is None else self.active_objects():
             placements, conds = self.placements(name)
             pose_error, yaw_error = (None, None) if itr is None else self.pose_errors(len(conds))
-            trials = run_trials(
-                self.world(name),
-                self.acting_controller(name, itr),
-                placements,
-                self.rng,
-                noisy=noisy,
-                pose_error=pose_error,
-                yaw_error=yaw_error,
-                condition_index=conds,
-                recording=None if recording_dir is None else recording_path(recording_dir, name),
-                render=self.needs_images and itr is not None,
-                progress=self.progress and itr is not None,
+            fit = {} if itr is None else {m: self.states[m].dynamics_state for m in self._objects[name].conditions}
+            jobs.append(
+                Job(
+                    name,
+                    placements,
+                    conds,
+                    self.acting_controller(name, itr),
+                    self.noise_seed(name, itr),
+                    noisy=noisy,
+                    pose_error=pose_error,
+                    yaw_error=yaw_error,
+                    render=self.needs_images and itr is not None,
+                    recording=None if recording_dir is None else recording_path(recording_dir, name),
+                    progress=self.progress and itr is not None,
+                    fit=fit,
+                    initial_state_var=self.cfg.algorithm.initial_state_var,
+                )
             )
-            self._add_time("t_sample", trials.t_rollout)
-            self._add_time("t_grasp", trials.t_grasp)
-            out[name] = trials
-        return out
+        t0 = time.perf_counter()
+        results = self.pool.run(jobs)
+        self._add_time("t_workers", time.perf_counter() - t0)
+        for r in results:
+            self._add_time("t_sample", r.trials.t_rollout)
+            self._add_time("t_grasp", r.trials.t_grasp)
+            self._add_time("t_dynamics", r.t_dynamics)
+        return {job.name: r for job, r in zip(jobs, results)}
+
+    def draw_samples(
+        self, itr: int | None, noisy: bool = True, recording_dir: Path | None = None
+    ) -> dict[str, TrialResult]:
+        """The trials of :meth:`run_jobs`, per object."""
+        return {name: r.trials for name, r in self.run_jobs(itr, noisy, recording_dir).items()}
 
     def iteration(self, itr: int) -> IterationStats:
         t_start = time.perf_counter()
@@ -325,18 +332,15 @@ class Algorithm:
             f.name: 0.0 for f in dataclasses.fields(self.Stats) if f.name.startswith("t_") and f.name != "t_total"
         }
         self.draw_conditions()
-        samples = Samples.concatenate([trials.samples for trials in self.draw_samples(itr).values()])
+        results = self.run_jobs(itr)
+        samples = Samples.concatenate([r.trials.samples for r in results.values()])
         self.samples_used += samples.N
         infos, costs, grasps = {}, [], {}
-        with self.timed("t_dynamics"):
-            for m in self.active:
-                infos[m], cost, grasps[m] = condition_info(
-                    samples.take(samples.condition == m),
-                    self.dynamics(m),
-                    self.cost,
-                    self.cfg.algorithm.initial_state_var,
-                )
+        for r in results.values():
+            for m, (info, cost, grasp) in r.infos.items():
+                infos[m], grasps[m] = info, grasp
                 costs.append(cost)
+                self.states[m].dynamics_state = r.dynamics_states[m]
         refs = self.kl_references(itr, samples)
         kls = []
         with self.timed("t_trajopt"):
@@ -384,11 +388,6 @@ class Algorithm:
 
     def state_dict(self) -> dict:
         """Everything that changes while training, to resume exactly."""
-        dynamics = {}
-        for m, s in enumerate(self.states):
-            if s.dynamics is not None:
-                key = f"object:{_portable(self.conditions[m].object)}" if s.dynamics.shared else m
-                dynamics[key] = s.dynamics.state_dict()
         return {
             "conditions": [(_portable(c.object), c.placement) for c in self.conditions],
             "K": np.stack([s.controller.K for s in self.states]),
@@ -397,7 +396,7 @@ class Algorithm:
             "step_mult": np.array([s.step_mult for s in self.states]),
             "eta": np.array([s.eta for s in self.states]),
             "prev": [s.prev for s in self.states],
-            "dynamics": dynamics,
+            "dynamics": {m: s.dynamics_state for m, s in enumerate(self.states) if s.dynamics_state},
             "samples_used": self.samples_used,
             "rng": self.rng.bit_generator.state,
             "pose_rng": self.pose_rng.bit_generator.state,
@@ -425,9 +424,10 @@ class Algorithm:
             s.step_mult = float(state["step_mult"][m])
             s.eta = float(state["eta"][m])
             s.prev = state["prev"][m]
-        for key, d in state["dynamics"].items():
-            m = self._objects[_local(key.split(":", 1)[1])].conditions[0] if isinstance(key, str) else key
-            self.dynamics(m).load_state_dict(d)
+        for m, d in state["dynamics"].items():
+            if isinstance(m, str):  # before workers: a model shared by an object's conditions, which keeps nothing
+                continue
+            self.states[m].dynamics_state = d
         self.samples_used = state["samples_used"]
         self.rng.bit_generator.state = state["rng"]
         self.pose_rng.bit_generator.state = state["pose_rng"]

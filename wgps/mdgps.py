@@ -50,8 +50,9 @@ class MDGPSAlgorithm(Algorithm):
         vision_encoder_state: dict | None = None,
         rng: np.random.Generator | None = None,
         progress: bool = False,
+        pool=None,
     ):
-        super().__init__(cfg, rng=rng, progress=progress)
+        super().__init__(cfg, rng=rng, progress=progress, pool=pool)
         torch.manual_seed(cfg.seed)
         net = PolicyNet(cfg.camera.height)
         if vision_encoder_state is not None:

@@ -42,6 +42,7 @@ from wgps.dynamics import KINDS
 from wgps.errors import WgpsError, cli_main
 from wgps.files import atomic_write, code_version, fault_point, writable_folder
 from wgps.policy.policy import save_policy
+from wgps.workers import default_workers
 
 DEFAULT_CONFIG = "configs/mdgps_cylinder.toml"
 
@@ -211,9 +212,10 @@ def _without_iterations(cfg_dict: dict) -> dict:
     return {**cfg_dict, "algorithm": {k: v for k, v in cfg_dict["algorithm"].items() if k != "iterations"}}
 
 
-def make_algorithm(cfg: WorldConfig, progress: bool = True):
+def make_algorithm(cfg: WorldConfig, progress: bool = True, pool=None):
     """The algorithm ``cfg.algorithm.mode`` names, with what it needs built (MDGPS: the pre-trained
-    vision net); returns (algorithm, setup seconds per phase)."""
+    vision net), its jobs run on ``pool`` (default: in this process); returns (algorithm, setup
+    seconds per phase)."""
     setup_seconds: dict = {}
     t0 = time.perf_counter()
     if cfg.algorithm.mode == "mdgps":
@@ -228,11 +230,11 @@ def make_algorithm(cfg: WorldConfig, progress: bool = True):
             f"vision net: held-out error gripper {vision_metrics['test_gripper_error_cm']:.2f} cm, "
             f"object {vision_metrics['test_object_error_cm']:.2f} cm"
         )
-        algo = MDGPSAlgorithm(cfg, vision_encoder_state=vision.encoder.state_dict(), progress=progress)
+        algo = MDGPSAlgorithm(cfg, vision_encoder_state=vision.encoder.state_dict(), progress=progress, pool=pool)
     else:
         from wgps.algorithm import TrajOptAlgorithm
 
-        algo = TrajOptAlgorithm(cfg, progress=progress)
+        algo = TrajOptAlgorithm(cfg, progress=progress, pool=pool)
     setup_seconds["setup_total"] = time.perf_counter() - t0
     return algo, setup_seconds
 
@@ -244,19 +246,32 @@ def run_training(
     name: str = "run",
     config_path: str = "",
     stop_after: int | None = None,
+    workers: int = 1,
+    ray_address: str = "",
 ) -> dict | None:
-    """Train ``cfg`` into the run folder ``out`` (resuming its checkpoint if ``resume``); the result
-    (also written to ``out/result.json``), or None when stopped early by ``stop_after`` iterations."""
-    from tqdm import tqdm
-
+    """Train ``cfg`` into the run folder ``out`` (resuming its checkpoint if ``resume``), sampling,
+    grasping and linearising on ``workers`` workers (:class:`wgps.workers.Pool`); the result (also
+    written to ``out/result.json``), or None when stopped early by ``stop_after`` iterations."""
     from wgps.scene.parts import expand_objects
+    from wgps.workers import Pool
 
     expand_objects(cfg.algorithm.objects)  # a wrong name fails before the run folder and the vision net
     cfg_dict = to_dict(cfg)
     folder = RunFolder(out)
     checkpoint = folder.start(cfg_dict, resume)
     code = code_version()  # of this process: a resumed run may span several
-    algo, setup_seconds = make_algorithm(cfg)
+    pool = Pool(cfg, workers, ray_address)
+    try:
+        return _train(cfg, out, folder, checkpoint, code, pool, name, config_path, stop_after)
+    finally:
+        pool.close()
+
+
+def _train(cfg, out, folder, checkpoint, code, pool, name, config_path, stop_after) -> dict | None:
+    from tqdm import tqdm
+
+    cfg_dict = to_dict(cfg)
+    algo, setup_seconds = make_algorithm(cfg, pool=pool)
     rows, start = [], 0
     if checkpoint is not None:
         algo.load_state_dict(checkpoint["algorithm"])
@@ -342,6 +357,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<config name>[_<dynamics>])")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last complete iteration")
     p.add_argument(
+        "--workers",
+        type=int,
+        default=default_workers(),
+        help="processes that sample, grasp and linearise (Ray actors; 1: in this process; the results are "
+        f"the same for any number); default one per core ({default_workers()})",
+    )
+    p.add_argument(
+        "--ray-address",
+        default="",
+        help="join the Ray cluster at this address (`ray start --head` prints it) instead of starting a local Ray",
+    )
+    p.add_argument(
         "--stop-after", type=int, default=None, help=argparse.SUPPRESS
     )  # tests: simulate a kill after N iterations
     args = p.parse_args(argv)
@@ -359,6 +386,8 @@ def main(argv: list[str] | None = None) -> int:
         name=name,
         config_path=args.config,
         stop_after=args.stop_after,
+        workers=args.workers,
+        ray_address=args.ray_address,
     )
     return 0
 

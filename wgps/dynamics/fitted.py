@@ -126,7 +126,7 @@ class FittedDynamics(Dynamics):
 
     def update_prior(self, samples: Samples) -> None:
         c = self.cfg
-        self.buffer.append(samples)
+        self.buffer.append(Samples(samples.x, samples.u))  # the mixture reads states and actions alone
         keep, count = [], 0
         for s in reversed(self.buffer):  # the most recent trajectories, at most buffer_trajectories
             if count >= c.buffer_trajectories:

@@ -1,0 +1,231 @@
+"""Where sampling, the grasp routine and the linearisation run: in this process, or on Ray actors.
+
+The learner (:class:`wgps.algorithm.Algorithm`) cuts each iteration into :class:`Job` s, one per
+object: its placements, the controller (or policy) that acts, the believed-pose errors, the seed of
+the action noise and the dynamics models' state. A job is data, so any :class:`Worker` runs it and
+returns the same numbers: the samples, the grasp outcomes, and per condition what the C-step needs
+(:func:`wgps.algorithm.condition_info`) with the dynamics models' new state. A worker builds the
+World of an object the first time it gets one of its jobs and keeps it.
+
+:class:`Pool` runs a list of jobs: with ``workers = 1`` in this process, one after another (as
+before Ray); otherwise on that many Ray actors, a job per actor at a time, on a local Ray it starts
+itself (``ray_address = ""``) or on the cluster at ``ray_address`` (``ray start --head`` on one machine,
+``ray start --address HEAD:6379`` on the others, each with this project installed).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from wgps.controller import Controller
+from wgps.errors import WgpsError
+
+if TYPE_CHECKING:
+    from wgps.evaluate.trials import TrialResult
+
+
+@dataclass
+class Job:
+    """One object's share of an iteration (or of an evaluation)."""
+
+    name: str
+    """The object (a catalogue name or a mesh/USD path)."""
+    placements: np.ndarray
+    """[W, 3] placements [dx [m], dy [m], yaw [rad]], one per world."""
+    conditions: np.ndarray
+    """[W] the condition index of each world."""
+    controller: Controller
+    """What acts in the worlds."""
+    seed: tuple[int, ...]
+    """Entropy of the action noise's generator (``np.random.default_rng(seed)``)."""
+    noisy: bool = True
+    pose_error: np.ndarray | None = None
+    """[W, 3] error [m] of the object position given to the grasp planner."""
+    yaw_error: np.ndarray | None = None
+    """[W] error [rad] of the object yaw given to the grasp planner."""
+    render: bool = False
+    recording: Path | None = None
+    progress: bool = False
+    fit: dict[int, dict] = field(default_factory=dict)
+    """Conditions whose dynamics to fit on the job's samples -> their model's state before the fit."""
+    initial_state_var: float = 0.0
+
+
+@dataclass
+class JobResult:
+    trials: TrialResult
+    infos: dict
+    """Per fitted condition: (TrajInfo, cost per sample [N], mean grasp cost)."""
+    dynamics_states: dict[int, dict]
+    """Per fitted condition: its model's state after the fit."""
+    t_dynamics: float
+    """Wall time of the fits and cost expansions [s]."""
+
+
+class Worker:
+    """Runs jobs of any object of ``cfg`` (a WorldConfig; ``scene.object`` is replaced per job)."""
+
+    def __init__(self, cfg, torch_threads: int | None = None):
+        from wgps.cost import GraspCost
+
+        if torch_threads:
+            import torch
+
+            torch.set_num_threads(torch_threads)
+        self.cfg = cfg
+        self.cost = GraspCost(cfg.cost)
+        self._worlds: dict = {}
+        self._dynamics: dict = {}
+
+    def _cfg(self, name: str):
+        import dataclasses
+
+        return dataclasses.replace(self.cfg, scene=dataclasses.replace(self.cfg.scene, object=name))
+
+    def adopt(self, name: str, world) -> None:
+        """Keep ``world`` (a World of object ``name``) to replicate from, instead of building one."""
+        self._worlds[name] = world
+
+    def world(self, name: str, num_worlds: int):
+        """The World of object ``name`` with ``num_worlds`` worlds (built once, replicated to other sizes)."""
+        from wgps.world import World
+
+        w = self._worlds.get(name)
+        if w is None:
+            w = World(self._cfg(name), num_worlds=num_worlds)
+        elif w.num_worlds != num_worlds:
+            w = w.replica(num_worlds)
+        self._worlds[name] = w
+        return w
+
+    def dynamics(self, name: str, m: int, state: dict):
+        """Condition ``m``'s dynamics model in ``state`` (empty: as built); one per object where the kind
+        keeps nothing between fits."""
+        from wgps.dynamics import dynamics_class, make_dynamics
+
+        shared = dynamics_class(self.cfg.dynamics.kind).shared
+        key = name if shared else (name, m)
+        if key not in self._dynamics or not (shared or state):
+            self._dynamics[key] = make_dynamics(self._cfg(name), self._worlds[name], self.cfg.sim.horizon)
+        if state:
+            self._dynamics[key].load_state_dict(state)
+        return self._dynamics[key]
+
+    def run(self, job: Job) -> JobResult:
+        from wgps.algorithm import condition_info
+        from wgps.evaluate.trials import run_trials
+
+        trials = run_trials(
+            self.world(job.name, len(job.placements)),
+            job.controller,
+            job.placements,
+            np.random.default_rng(job.seed),
+            noisy=job.noisy,
+            pose_error=job.pose_error,
+            yaw_error=job.yaw_error,
+            condition_index=job.conditions,
+            recording=job.recording,
+            render=job.render,
+            progress=job.progress,
+        )
+        t0 = time.perf_counter()
+        infos, states = {}, {}
+        for m, state in job.fit.items():
+            model = self.dynamics(job.name, m, state)
+            infos[m] = condition_info(
+                trials.samples.take(trials.samples.condition == m), model, self.cost, job.initial_state_var
+            )
+            states[m] = model.state_dict()
+        return JobResult(trials, infos, states, time.perf_counter() - t0)
+
+
+class Pool:
+    """Runs jobs on ``workers`` workers: this process alone (1), or Ray actors (see the module docstring)."""
+
+    def __init__(self, cfg, workers: int = 1, ray_address: str = ""):
+        if workers < 1:
+            raise WgpsError(f"--workers must be at least 1, got {workers}")
+        self.workers = workers
+        self._home: dict[str, int] = {}
+        self.local: Worker | None = None
+        """The in-process worker (``workers = 1``), else None."""
+        self._actors = []
+        if workers == 1 and not ray_address:
+            self.local = Worker(cfg)
+            return
+        self._cfg, self._address = cfg, ray_address
+
+    def _start(self) -> None:
+        """Start (or join) Ray and the actors: on the first jobs, so that a mistake the learner finds
+        first (a config, a mesh) ends the run before Ray starts."""
+        try:
+            import ray
+        except ImportError:
+            raise WgpsError("--workers > 1 and --ray-address need Ray: pip install 'ray>=2.60'") from None
+        if not ray.is_initialized():
+            try:
+                if self._address:
+                    ray.init(address=self._address, logging_level="warning")
+                else:
+                    ray.init(num_cpus=self.workers, include_dashboard=False, logging_level="warning")
+            except (ConnectionError, RuntimeError, ValueError) as exc:
+                where = f"the Ray cluster at {self._address}" if self._address else "a local Ray"
+                raise WgpsError(f"could not start or join {where}: {exc}") from None
+        import torch
+
+        actor = ray.remote(num_cpus=1)(Worker)
+        self._actors = [actor.remote(self._cfg, torch_threads=torch.get_num_threads()) for _ in range(self.workers)]
+
+    def _assign(self, jobs: list[Job]) -> list[int]:
+        """An actor per job: the one that first ran its object (its World is built there) while it has
+        fewer than its share of the jobs, else the least loaded."""
+        n = len(self._actors)
+        share, load, out = math.ceil(len(jobs) / n), [0] * n, []
+        for job in jobs:
+            home = self._home.setdefault(job.name, len(self._home) % n)
+            a = home if load[home] < share else min(range(n), key=load.__getitem__)
+            load[a] += 1
+            out.append(a)
+        return out
+
+    def run(self, jobs: list[Job]) -> list[JobResult]:
+        """The jobs' results, in their order."""
+        if self.local is not None:
+            return [self.local.run(job) for job in jobs]
+        if not self._actors:
+            self._start()
+        import ray
+
+        refs = []
+        for job, a in zip(jobs, self._assign(jobs)):
+            job.progress = False  # bars from several processes would interleave
+            refs.append(self._actors[a].run.remote(job))
+        try:
+            return ray.get(refs)
+        except ray.exceptions.RayTaskError as exc:
+            cause = getattr(exc, "cause", None)
+            if isinstance(cause, WgpsError):  # a user's mistake found on a worker: its one-line message
+                raise cause from None
+            raise
+
+    def close(self) -> None:
+        """Stop the actors and leave Ray (a local Ray this process started ends with it)."""
+        if self._actors:
+            import ray
+
+            for a in self._actors:
+                ray.kill(a)
+            self._actors = []
+            ray.shutdown()
+
+
+def default_workers() -> int:
+    """One worker per core of this machine."""
+    return max(1, os.cpu_count() or 1)
