@@ -21,8 +21,10 @@ TINY = ["--sim.horizon", "8", "--grasp.close_steps", "2", "--grasp.return_steps"
 
 
 def evaluate(*args):
+    """``python -m wgps.evaluate`` with ``args`` (one worker, in-process, unless ``args`` say)."""
+    workers = [] if "--workers" in args else ["--workers", "1"]
     return subprocess.run(
-        [sys.executable, "-m", "wgps.evaluate", *args], cwd=PROJECT_ROOT, capture_output=True, text=True
+        [sys.executable, "-m", "wgps.evaluate", *workers, *args], cwd=PROJECT_ROOT, capture_output=True, text=True
     )
 
 
@@ -93,10 +95,11 @@ def _key(cfg=None, name="policy", digest="abc", offset=None, settings=None, obj=
     if obj is not None:
         cfg = load_config(WorldConfig, None, [f"scene.object={obj}"])
     cache = _SpyCache()
-    trials = ObjectTrials(cfg, np.zeros((2, 3)), cache, settings or {"trials": 2, "seed": 0}, None)
-    got = trials.measure(name, digest, controller=None, offset=offset)
-    assert [t["success"] for t in got] == [True, False] and trials.world is None  # from the cache, no simulation
-    return cache.keys[0]
+    trials = ObjectTrials(cfg, np.zeros((2, 3)), cache, settings or {"trials": 2, "seed": 0})
+    key = trials.cell_key(name, digest, offset)
+    got = trials.cached(key)
+    assert [t["success"] for t in got] == [True, False] and cache.keys == [key]
+    return key
 
 
 def test_cell_keys_follow_what_the_outcome_depends_on(tmp_path):
@@ -256,3 +259,17 @@ def test_planner_alone_grasps_a_part_without_any_policy(tmp_path):
     assert r.returncode != 0 and r.stderr.strip().splitlines() == [
         "error: nothing to evaluate: give --policy, or leave out --no-baseline to evaluate the planner"
     ]
+
+
+@pytest.mark.slow
+def test_cells_on_two_ray_workers_are_the_cells_of_one(tmp_path):
+    """The planner on two objects, at a pose error too: the same trials whether the cells run in this
+    process or on two Ray actors."""
+    args = ["--objects", "cube,nut", "--trials", "2", "--pose-error", "0.02", "--robust-objects", "cube,nut", *TINY]
+    one, two = tmp_path / "one", tmp_path / "two"
+    r = evaluate(*args, "--out", str(one))
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = evaluate(*args, "--out", str(two), "--workers", "2")
+    assert r.returncode == 0, r.stderr[-3000:]
+    for name in ("trials.csv", "success.csv", "robustness.csv"):
+        assert (one / name).read_text() == (two / name).read_text(), name

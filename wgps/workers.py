@@ -56,6 +56,8 @@ class Job:
     fit: dict[int, dict] = field(default_factory=dict)
     """Conditions whose dynamics to fit on the job's samples -> their model's state before the fit."""
     initial_state_var: float = 0.0
+    catch: bool = False
+    """Return a :class:`~wgps.errors.WgpsError` as the result's ``error`` instead of raising it."""
 
 
 @dataclass
@@ -67,14 +69,18 @@ class JobResult:
     """Per fitted condition: its model's state after the fit."""
     t_dynamics: float
     """Wall time of the fits and cost expansions [s]."""
+    error: WgpsError | None = None
+    """What ended a job with ``catch`` (then ``trials`` is None)."""
 
 
 class Worker:
     """Runs jobs of any object of ``cfg`` (a WorldConfig; ``scene.object`` is replaced per job)."""
 
-    def __init__(self, cfg, torch_threads: int | None = None):
+    def __init__(self, cfg, torch_threads: int | None = None, stdout_to_stderr: bool = False):
         from wgps.cost import GraspCost
 
+        if stdout_to_stderr:  # an actor's prints (Warp's banner, notes) reach the driver's stderr, not its output
+            os.dup2(2, 1)
         if torch_threads:
             import torch
 
@@ -119,6 +125,14 @@ class Worker:
         return self._dynamics[key]
 
     def run(self, job: Job) -> JobResult:
+        if not job.catch:
+            return self._run(job)
+        try:
+            return self._run(job)
+        except WgpsError as exc:
+            return JobResult(None, {}, {}, 0.0, error=exc)
+
+    def _run(self, job: Job) -> JobResult:
         from wgps.algorithm import condition_info
         from wgps.evaluate.trials import run_trials
 
@@ -178,10 +192,10 @@ class Pool:
             except (ConnectionError, RuntimeError, ValueError) as exc:
                 where = f"the Ray cluster at {self._address}" if self._address else "a local Ray"
                 raise WgpsError(f"could not start or join {where}: {exc}") from None
-        import torch
-
         actor = ray.remote(num_cpus=1)(Worker)
-        self._actors = [actor.remote(self._cfg, torch_threads=torch.get_num_threads()) for _ in range(self.workers)]
+        # A core per actor: the policy's forward pass gives the same numbers on any thread count, and
+        # two actors with the learner's threads each would contend for the same cores.
+        self._actors = [actor.remote(self._cfg, torch_threads=1, stdout_to_stderr=True) for _ in range(self.workers)]
 
     def _assign(self, jobs: list[Job]) -> list[int]:
         """An actor per job: the one that first ran its object (its World is built there) while it has

@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 
 from wgps.config import WorldConfig, to_dict
-from wgps.evaluate.trials import run_trials
 from wgps.files import atomic_write, code_version
 
 #: Suffix of a variant's name whose image is blanked (part of the cell key).
@@ -72,31 +71,40 @@ def _object_digest(obj: str) -> str:
 
 
 class ObjectTrials:
-    """The trials on one object: results come from the cache, or from a World built on first need."""
+    """The cells of one object: their keys, what the cache already holds, and the jobs that measure the rest."""
 
-    def __init__(self, cfg: WorldConfig, conditions: np.ndarray, cache: CellCache, trial_settings: dict, rng):
-        self.cfg, self.conditions, self.cache, self.rng = cfg, conditions, cache, rng
+    def __init__(self, cfg: WorldConfig, conditions: np.ndarray, cache: CellCache, trial_settings: dict):
+        self.cfg, self.conditions, self.cache = cfg, conditions, cache
         self.trial_settings = trial_settings
         # The code is part of the key: a changed world, planner or judgement must not reuse old cells.
         self.key = (_world_digest(cfg), _object_digest(cfg.scene.object), trial_settings, code_version())
-        self.world = None
 
-    def measure(
-        self, name: str, digest: str, controller, offset: float | None, pose_error=None, recorder_path=None
-    ) -> list[dict]:
-        """The trials (:meth:`TrialResult.per_trial`) of one variant (``digest`` names what it is) at one pose error."""
-        from wgps.world import World
+    def cell_key(self, name: str, digest: str, offset: float | None) -> str:
+        """The key of variant ``name`` (``digest`` says what it is) at pose error ``offset``."""
+        return _digest(self.key, digest, name.endswith(BLANKED), offset)
 
-        key = _digest(self.key, digest, name.endswith(BLANKED), offset)
-        hit = None if recorder_path is not None else self.cache.get(key)
-        if hit is not None:
-            return hit
-        if self.world is None:
-            self.world = World(self.cfg, num_worlds=len(self.conditions))
-        trials = run_trials(
-            self.world, controller, self.conditions, self.rng, pose_error=pose_error, recording=recorder_path
-        ).per_trial()
+    def cached(self, key: str) -> list[dict] | None:
+        """The cell's trials (:meth:`TrialResult.per_trial`) if it was measured, else None."""
+        return self.cache.get(key)
+
+    def job(self, controller, pose_error=None, recorder_path=None):
+        """The :class:`~wgps.workers.Job` that measures a cell: the trials act noise-free, so its seed is unused."""
+        from wgps.workers import Job
+
+        W = len(self.conditions)
+        return Job(
+            self.cfg.scene.object,
+            self.conditions,
+            np.zeros(W, dtype=int),
+            controller,
+            seed=(0,),
+            noisy=False,
+            pose_error=pose_error,
+            recording=recorder_path,
+            catch=True,
+        )
+
+    def store(self, key: str, name: str, offset: float | None, trials: list[dict]) -> None:
         self.cache.put(
             key, {"variant": name, "object": self.cfg.scene.object, "offset_m": offset, **self.trial_settings}, trials
         )
-        return trials

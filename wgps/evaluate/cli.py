@@ -26,7 +26,9 @@ for the same policy with its image blanked, and for the open-loop baseline, in
 Every result (one policy variant on one object at one pose error) is kept in ``<out>/cells.json``
 as soon as it is measured, keyed by the policy file's content, the world configuration, the
 object and the trial settings: a killed evaluation resumes where it stopped, and adding a policy
-to an evaluation runs only the new policy (``--fresh`` measures everything again).
+to an evaluation runs only the new policy (``--fresh`` measures everything again). The cells the
+cache lacks run on ``--workers`` processes (Ray actors, :mod:`wgps.workers`; default one per core),
+as many at a time, each kept as soon as its round ends.
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ from wgps.evaluate.cache import BLANKED, CellCache, ObjectTrials, file_digest
 from wgps.evaluate.reports import write_diagnostics, write_robustness, write_success_table
 from wgps.files import writable_folder
 from wgps.policy.policy import load_policy, policy_file
+from wgps.workers import Pool, default_workers
 
 
 def _label(run: Path) -> str:
@@ -83,6 +86,24 @@ def object_list(text: str) -> list[str]:
     return objects
 
 
+@dataclasses.dataclass
+class _Cell:
+    """One variant on one object at one pose error (``robust``: a robustness cell), and what it gave."""
+
+    label: str
+    robust: bool
+    name: str
+    trials: object
+    key: str
+    controller: object
+    offset: float | None
+    error: np.ndarray | None
+    """[trials, 3] position errors given to the planner [m], or None."""
+    rec: Path | None
+    per_trial: list[dict] | None = None
+    failure: Exception | None = None
+
+
 def _pose_errors(trials: int, offset: float, rng: np.random.Generator) -> np.ndarray:
     """[trials, 3] position errors of length ``offset`` [m] in random directions on the table."""
     angle = rng.uniform(0.0, 2 * np.pi, trials)
@@ -116,6 +137,14 @@ def main(argv: list[str] | None = None) -> int:
         "--record", type=Path, default=None, help="USD recordings of the first trial of each policy on each object"
     )
     p.add_argument("--fresh", action="store_true", help="measure every cell again instead of reusing <out>/cells.json")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=default_workers(),
+        help=f"processes that run the cells (Ray actors; 1: in this process); default one per core "
+        f"({default_workers()})",
+    )
+    p.add_argument("--ray-address", default="", help="join the Ray cluster at this address instead of a local Ray")
     args = p.parse_args(argv)
     if args.trials < 1:
         raise WgpsError(f"--trials {args.trials}: must be >= 1")
@@ -159,45 +188,15 @@ def main(argv: list[str] | None = None) -> int:
         variants.append((PLANNER, OpenLoopPlanner(), PLANNER))
     cache = CellCache(args.out / "cells.json", fresh=args.fresh)
     trial_settings = {"trials": args.trials, "seed": args.seed, "spread_m": args.spread}
-    rows, robust = [], []
     t0 = time.perf_counter()
-    per_offset = 2 * len(policies) + (0 if args.no_baseline else 1)
-    jobs = len(objects) * len(variants) + len(robust_objects) * len(offsets) * per_offset
-    bar = tqdm(total=jobs, desc="evaluating", unit="run")
+    # Every cell in table order; those the cache lacks are measured on the pool.
+    cells = []
     for obj, label in labels.items():
         ocfg = dataclasses.replace(base_cfg, scene=dataclasses.replace(base_cfg.scene, object=obj))
-        trials = ObjectTrials(ocfg, conditions, cache, trial_settings, rng)
-        try:
-            for name, pol, digest in variants:
-                rec = recording_path(args.record, name, label) if args.record else None
-                try:
-                    per_trial = trials.measure(name, digest, pol, None, recorder_path=rec)
-                    rows.append(
-                        {
-                            "policy": name,
-                            "object": label,
-                            "successes": sum(t["success"] for t in per_trial),
-                            "trials": args.trials,
-                            "note": "",
-                            "per_trial": per_trial,
-                        }
-                    )
-                except GraspError:
-                    raise
-                except WgpsError as exc:
-                    rows.append(
-                        {"policy": name, "object": label, "successes": 0, "trials": 0, "note": f"cannot run: {exc}"}
-                    )
-                bar.update(1)
-        except GraspError as exc:
-            done = sum(r["object"] == label for r in rows)
-            rows = [r for r in rows if r["object"] != label]
-            rows += [
-                {"policy": v, "object": label, "successes": 0, "trials": 0, "note": f"cannot grasp: {exc}"}
-                for v, _, _ in variants
-            ]
-            bar.update(len(variants) - done)
-            continue
+        trials = ObjectTrials(ocfg, conditions, cache, trial_settings)
+        for name, pol, digest in variants:
+            rec = recording_path(args.record, name, label) if args.record else None
+            cells.append(_Cell(label, False, name, trials, trials.cell_key(name, digest, None), pol, None, None, rec))
         if obj in robust_objects and offsets:
             for offset in offsets:
                 err = _pose_errors(args.trials, offset, np.random.default_rng(args.seed + 1000 + int(1e4 * offset)))
@@ -205,19 +204,62 @@ def main(argv: list[str] | None = None) -> int:
                     pairs = (
                         [(name, pol)] if name == PLANNER else [(name, pol), (f"{name} {BLANKED}", BlankedImage(pol))]
                     )
-                    for label, ctrl in pairs:
-                        per_trial = trials.measure(label, digest, ctrl, offset, err)
-                        robust.append(
-                            {
-                                "object": labels[obj],
-                                "variant": label,
-                                "offset_m": offset,
-                                "successes": sum(t["success"] for t in per_trial),
-                                "trials": args.trials,
-                                "per_trial": per_trial,
-                            }
-                        )
-                        bar.update(1)
+                    for variant, ctrl in pairs:
+                        key = trials.cell_key(variant, digest, offset)
+                        cells.append(_Cell(label, True, variant, trials, key, ctrl, offset, err, None))
+    todo = []
+    for c in cells:
+        c.per_trial = None if c.rec is not None else c.trials.cached(c.key)  # a recording is always measured
+        if c.per_trial is None:
+            todo.append(c)
+    pool = Pool(base_cfg, args.workers, args.ray_address)
+    bar = tqdm(total=len(cells), initial=len(cells) - len(todo), desc="evaluating", unit="run")
+    try:
+        for i in range(0, len(todo), pool.workers):  # a batch per round: each cell is kept as soon as it is measured
+            batch = todo[i : i + pool.workers]
+            for c, r in zip(batch, pool.run([c.trials.job(c.controller, c.error, c.rec) for c in batch])):
+                c.failure = r.error
+                if r.error is None:
+                    c.per_trial = r.trials.per_trial()
+                    c.trials.store(c.key, c.name, c.offset, c.per_trial)
+                bar.update(1)
+    finally:
+        pool.close()
+    # An object the planner cannot grasp is a row per variant with the reason, and has no robustness cells.
+    ungraspable = {c.label: c.failure for c in cells if isinstance(c.failure, GraspError)}
+    rows, robust = [], []
+    for c in cells:
+        if c.label in ungraspable:
+            if not c.robust:
+                note = f"cannot grasp: {ungraspable[c.label]}"
+                rows.append({"policy": c.name, "object": c.label, "successes": 0, "trials": 0, "note": note})
+        elif c.failure is not None and c.robust:
+            raise c.failure
+        elif c.failure is not None:
+            note = f"cannot run: {c.failure}"
+            rows.append({"policy": c.name, "object": c.label, "successes": 0, "trials": 0, "note": note})
+        elif not c.robust:
+            rows.append(
+                {
+                    "policy": c.name,
+                    "object": c.label,
+                    "successes": sum(t["success"] for t in c.per_trial),
+                    "trials": args.trials,
+                    "note": "",
+                    "per_trial": c.per_trial,
+                }
+            )
+        else:
+            robust.append(
+                {
+                    "object": c.label,
+                    "variant": c.name,
+                    "offset_m": c.offset,
+                    "successes": sum(t["success"] for t in c.per_trial),
+                    "trials": args.trials,
+                    "per_trial": c.per_trial,
+                }
+            )
     bar.close()
     table = write_success_table(rows, args.out)
     print(table)
