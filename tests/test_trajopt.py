@@ -156,3 +156,40 @@ def test_tiny_trajopt_run_lowers_cost(tmp_path):
     # noise-free rollouts of the initial and the improved controllers tell them apart.
     assert algo.evaluate()["final_eef_distance_m"] < before
     assert second.samples_used == 6
+
+
+def test_a_failed_c_step_keeps_that_conditions_controller(monkeypatch, capsys):
+    """An LQR that cannot be solved for one condition (seen on a tape Jacobian repaired over 23 of 99
+    steps) leaves that condition's controller as it was, says so, and the iteration goes on."""
+    import wgps.algorithm
+    from wgps.algorithm import TrajOptAlgorithm
+    from wgps.config import WorldConfig, load_config
+    from wgps.trajopt import TrajOptError
+
+    cfg = load_config(
+        WorldConfig,
+        None,
+        [
+            "sim.horizon=8",
+            "scene.conditions=[[0.0, 0.0, 0.0], [0.02, 0.0, 0.5]]",
+            "algorithm.samples_per_condition=2",
+            "grasp.close_steps=2",
+            "grasp.return_steps=2",
+            "grasp.hold_steps=1",
+        ],
+    )
+    algo = TrajOptAlgorithm(cfg)
+    before = [s.controller for s in algo.states]
+    real_update, calls = wgps.algorithm.update, []
+
+    def first_fails(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            raise TrajOptError("LQR backward pass: Q_uu is not positive definite even at eta = 1e+16")
+        return real_update(*args, **kwargs)
+
+    monkeypatch.setattr(wgps.algorithm, "update", first_fails)
+    stats = algo.iteration(0)
+    assert stats.cstep_kept == 1 and np.isfinite(stats.kl)
+    assert algo.states[0].controller is before[0] and algo.states[1].controller is not before[1]
+    assert "condition 0 (the stage's object) keeps its controller at iteration 0" in capsys.readouterr().err

@@ -6,6 +6,11 @@ the grasp routine, whose outcome enters the sample cost at the last step, and th
 
     dynamics fit -> cost expansion -> step adjustment -> C-step (KL-constrained LQR)
 
+Sampling, the grasp routine, the dynamics fit and the cost expansion of an object's conditions are one
+:class:`~wgps.workers.Job`, run on the algorithm's :class:`~wgps.workers.Pool` (in this process, or on
+Ray actors); the step adjustment, the C-step and MDGPS's S-step run here, on the learner. A job's noise
+comes from its own seed (:meth:`Algorithm.noise_seed`): the numbers do not depend on the worker count.
+
 The subclasses say only what differs: where samples come from (:meth:`Algorithm.acting_controller`),
 the C-step's KL reference (:meth:`Algorithm.kl_references`) and what follows the C-step
 (:meth:`Algorithm.after_cstep`: MDGPS's S-step).
@@ -24,6 +29,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,7 +44,7 @@ from wgps.errors import WgpsError
 from wgps.evaluate.trials import TrialResult, final_eef_distance
 from wgps.samples import Samples
 from wgps.scene.parts import expand_objects
-from wgps.trajopt import TrajInfo, estimate_cost, init_controller, new_step_multiplier, update
+from wgps.trajopt import TrajInfo, TrajOptError, estimate_cost, init_controller, new_step_multiplier, update
 from wgps.workers import Job, JobResult, Pool
 from wgps.world import DX, World, random_conditions
 
@@ -60,6 +66,8 @@ class IterationStats:
     t_trajopt: float
     t_total: float
     samples_used: int
+    cstep_kept: int = 0
+    """Conditions whose C-step failed (an ill-conditioned LQR) and which kept their controller."""
     t_workers: float = 0.0
     """Wall time of the iteration's jobs [s] (:mod:`wgps.workers`); t_sample, t_grasp and t_dynamics add
     up the jobs' own times, over every worker."""
@@ -342,7 +350,7 @@ class Algorithm:
                 costs.append(cost)
                 self.states[m].dynamics_state = r.dynamics_states[m]
         refs = self.kl_references(itr, samples)
-        kls = []
+        kls, kept = [], 0
         with self.timed("t_trajopt"):
             for m in self.active:
                 state = self.states[m]
@@ -350,17 +358,29 @@ class Algorithm:
                     state.prev, refs[m], infos[m], grasps[m], state.step_mult, self.cfg.trajopt
                 )
                 state.prev = (refs[m], infos[m], grasps[m])
-                state.controller, state.eta, kl, _ = update(
-                    infos[m], refs[m], state.step_mult, self.cfg.trajopt, eta=state.eta
-                )
-                kls.append(kl)
+                try:
+                    state.controller, state.eta, kl, _ = update(
+                        infos[m], refs[m], state.step_mult, self.cfg.trajopt, eta=state.eta
+                    )
+                    kls.append(kl)
+                except TrajOptError as exc:
+                    # One condition's linearisation can be too ill-conditioned for the LQR (the tape's
+                    # contact Jacobians at their limit over many steps): a step of size zero, the
+                    # controller it has, is always feasible, and the next placement brings new samples.
+                    kept += 1
+                    label = Path(self.conditions[m].object).stem or "the stage's object"
+                    print(
+                        f"note: condition {m} ({label}) keeps its controller at iteration {itr}: {exc}",
+                        file=sys.stderr,
+                    )
         extra = self.after_cstep(itr, samples)
         return self.Stats(
             iteration=itr,
             mean_cost=float(np.mean(np.concatenate(costs))),
             final_eef_distance_m=float(final_eef_distance(samples.x).mean()),
             grasp_success=float(samples.grasp_success.mean()),
-            kl=float(np.mean(kls)),
+            kl=float(np.mean(kls)) if kls else float("nan"),
+            cstep_kept=kept,
             step_mult=float(np.mean([self.states[m].step_mult for m in self.active])),
             eta=float(np.exp(np.mean(np.log([self.states[m].eta for m in self.active])))),
             **extra,
