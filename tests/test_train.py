@@ -120,7 +120,13 @@ def _resume_equals_uninterrupted(tmp_path, args, keys):
     assert first.returncode == 0, first.stderr[-2000:]
     resumed = run("--out", str(split), *args, "--resume")
     assert resumed.returncode == 0 and "resuming" in resumed.stdout, resumed.stderr[-2000:]
-    assert _rows(full, keys) == _rows(split, keys)
+    exact = [k for k in keys if k != "sstep_loss"]
+    assert _rows(full, exact) == _rows(split, exact)
+    if "sstep_loss" in keys:
+        # torch's two-thread CPU training is not bit-reproducible under load (once: 0.0032789898 against
+        # 0.0032789903 in a CI dry run beside a training); everything the simulation gives stays exact.
+        got = [float(v) for (v,) in _rows(split, ("sstep_loss",))]
+        assert got == pytest.approx([float(v) for (v,) in _rows(full, ("sstep_loss",))], rel=1e-6)
     return full, split
 
 
