@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wgps.config import PROJECT_ROOT
+from wgps.config import PROJECT_ROOT, with_object
 from wgps.controller import Controller, LinearGaussianController, StackedController
 from wgps.cost import GraspCost
 from wgps.dynamics import Dynamics
@@ -176,7 +176,7 @@ class Algorithm:
         """The conditions of the current iteration (:meth:`draw_conditions`)."""
         self.pool = pool or Pool(cfg)
         """Where the jobs run (:mod:`wgps.workers`): in this process, or on Ray actors."""
-        w0 = World(self._object_cfg(objects[0]), num_worlds=1)
+        w0 = World(with_object(cfg, objects[0]), num_worlds=1)
         if self.pool.local is not None:
             self.pool.local.adopt(objects[0], w0)
         inertia = np.diag(w0.mass_matrix()[0])
@@ -197,9 +197,6 @@ class Algorithm:
     def M(self) -> int:
         """The number of conditions."""
         return len(self.conditions)
-
-    def _object_cfg(self, name: str):
-        return dataclasses.replace(self.cfg, scene=dataclasses.replace(self.cfg.scene, object=name))
 
     def _append(self, name: str, placement) -> int:
         obj = self._objects.get(name)

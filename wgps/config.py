@@ -609,6 +609,11 @@ def from_snapshot(cls: type[T], data: dict) -> T:
     return from_dict(cls, _without_retired(data))
 
 
+def with_object(cfg, name: str):
+    """``cfg`` (a WorldConfig) with ``scene.object = name``: the config of one object's World."""
+    return dataclasses.replace(cfg, scene=dataclasses.replace(cfg.scene, object=name))
+
+
 def to_dict(cfg) -> dict:
     """The config as plain nested dicts (for snapshots)."""
     return dataclasses.asdict(cfg)

@@ -262,15 +262,14 @@ def run_training(
     code = code_version()  # of this process: a resumed run may span several
     pool = Pool(cfg, workers, ray_address)
     try:
-        return _train(cfg, out, folder, checkpoint, code, pool, name, config_path, stop_after)
+        return _train(cfg, cfg_dict, out, folder, checkpoint, code, pool, name, config_path, stop_after)
     finally:
         pool.close()
 
 
-def _train(cfg, out, folder, checkpoint, code, pool, name, config_path, stop_after) -> dict | None:
+def _train(cfg, cfg_dict, out, folder, checkpoint, code, pool, name, config_path, stop_after) -> dict | None:
     from tqdm import tqdm
 
-    cfg_dict = to_dict(cfg)
     algo, setup_seconds = make_algorithm(cfg, pool=pool)
     rows, start = [], 0
     if checkpoint is not None:

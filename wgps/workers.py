@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from wgps.config import with_object
 from wgps.controller import Controller
 from wgps.errors import WgpsError
 
@@ -90,11 +91,6 @@ class Worker:
         self._worlds: dict = {}
         self._dynamics: dict = {}
 
-    def _cfg(self, name: str):
-        import dataclasses
-
-        return dataclasses.replace(self.cfg, scene=dataclasses.replace(self.cfg.scene, object=name))
-
     def adopt(self, name: str, world) -> None:
         """Keep ``world`` (a World of object ``name``) to replicate from, instead of building one."""
         self._worlds[name] = world
@@ -105,7 +101,7 @@ class Worker:
 
         w = self._worlds.get(name)
         if w is None:
-            w = World(self._cfg(name), num_worlds=num_worlds)
+            w = World(with_object(self.cfg, name), num_worlds=num_worlds)
         elif w.num_worlds != num_worlds:
             w = w.replica(num_worlds)
         self._worlds[name] = w
@@ -119,7 +115,7 @@ class Worker:
         shared = dynamics_class(self.cfg.dynamics.kind).shared
         key = name if shared else (name, m)
         if key not in self._dynamics or not (shared or state):
-            self._dynamics[key] = make_dynamics(self._cfg(name), self._worlds[name], self.cfg.sim.horizon)
+            self._dynamics[key] = make_dynamics(with_object(self.cfg, name), self._worlds[name], self.cfg.sim.horizon)
         if state:
             self._dynamics[key].load_state_dict(state)
         return self._dynamics[key]

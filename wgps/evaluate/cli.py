@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wgps.config import WorldConfig, apply_overrides, from_dict, split_cli_overrides, to_dict
+from wgps.config import WorldConfig, apply_overrides, from_dict, split_cli_overrides, to_dict, with_object
 from wgps.errors import WgpsError, cli_main
 from wgps.evaluate.baselines import PLANNER, BlankedImage, OpenLoopPlanner
 from wgps.evaluate.cache import BLANKED, CellCache, ObjectTrials, file_digest
@@ -192,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     # Every cell in table order; those the cache lacks are measured on the pool.
     cells = []
     for obj, label in labels.items():
-        ocfg = dataclasses.replace(base_cfg, scene=dataclasses.replace(base_cfg.scene, object=obj))
+        ocfg = with_object(base_cfg, obj)
         trials = ObjectTrials(ocfg, conditions, cache, trial_settings)
         for name, pol, digest in variants:
             rec = recording_path(args.record, name, label) if args.record else None
@@ -226,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         pool.close()
     # An object the planner cannot grasp is a row per variant with the reason, and has no robustness cells.
-    ungraspable = {c.label: c.failure for c in cells if isinstance(c.failure, GraspError)}
+    ungraspable = {c.label: c.failure for c in cells if not c.robust and isinstance(c.failure, GraspError)}
     rows, robust = [], []
     for c in cells:
         if c.label in ungraspable:

@@ -20,7 +20,6 @@ be downloaded here, so the layer starts random unless ``--conv1-init`` names a f
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import hashlib
 import io
 import json
@@ -31,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wgps.config import WorldConfig, load_config, split_cli_overrides
+from wgps.config import WorldConfig, load_config, split_cli_overrides, with_object
 from wgps.errors import WgpsError, cli_main
 from wgps.files import atomic_write
 from wgps.scene.parts import expand_objects
@@ -67,7 +66,7 @@ def generate_dataset(
     for i, (name, count) in enumerate(zip(objects, per_object)):
         if count == 0:
             continue
-        ocfg = dataclasses.replace(cfg, scene=dataclasses.replace(cfg.scene, object=name))
+        ocfg = with_object(cfg, name)
         W = min(batch, count)
         world = World(ocfg, num_worlds=W)
         lo, hi = world.joint_limits[:, 0] + 0.05, world.joint_limits[:, 1] - 0.05
