@@ -74,6 +74,9 @@ RUNS = {
         "6",
         "--vision.epochs",
         "1",
+        # float32 on every CPU: "auto" trains in bf16 only where the CPU has it natively
+        "--vision.precision",
+        "fp32",
     ],
 }
 #: Columns and keys that are wall times or code versions, not behaviour.

@@ -141,6 +141,7 @@ def test_every_literal_choice_loads():
         "algorithm.sample_on",
         "algorithm.sample_split",
         "algorithm.placements",
+        "vision.precision",
     }
     needs = {"algorithm.placements=random": ["algorithm.mode=mdgps"]}  # a rule that ties fields together
     for key, typ in literals:

@@ -7,7 +7,7 @@ import pytest
 
 from wgps.config import WorldConfig, load_config
 from wgps.errors import WgpsError
-from wgps.policy.vision import generate_dataset, load_dataset, train_vision
+from wgps.policy.vision import bf16_native, generate_dataset, load_dataset, train_vision
 
 
 def _squares(n: int, size: int = 40, seed: int = 0):
@@ -21,10 +21,13 @@ def _squares(n: int, size: int = 40, seed: int = 0):
     return images, labels.astype(np.float32)
 
 
-def test_training_learns_where_the_square_is(one_torch_thread):
+@pytest.mark.parametrize("bf16", [False, True], ids=["fp32", "bf16"])
+def test_training_learns_where_the_square_is(one_torch_thread, bf16):
+    if bf16 and not bf16_native():
+        pytest.skip("this CPU has no native bfloat16 (the config's 'auto' trains in float32 here)")
     images, labels = _squares(60)
     _, untrained = train_vision(images, labels, epochs=0, batch_size=16, lr=3e-3, progress=False)
-    _, trained = train_vision(images, labels, epochs=30, batch_size=16, lr=3e-3, progress=False)
+    _, trained = train_vision(images, labels, epochs=30, batch_size=16, lr=3e-3, progress=False, bf16=bf16)
     assert trained["test_images"] == 6 and len(trained["train_loss"]) == 30
     assert trained["train_loss"][-1] < 0.2 * trained["train_loss"][0]
     # Held-out error per point [cm]: far below the untrained net's, and below guessing the mean label,
@@ -89,3 +92,21 @@ def test_conv1_init_is_loaded(tmp_path):
     images, labels = _squares(4, size=40)
     net, _ = train_vision(images, labels, epochs=0, conv1_init=path, progress=False)
     assert torch.equal(net.encoder.conv[0].weight, weight)
+
+
+def test_bf16_changes_only_the_conv_layers_arithmetic():
+    """The bf16 path runs the same layers: its feature points are the float32 ones to bfloat16's precision."""
+    import torch
+
+    from wgps.policy.networks import ConvEncoder, images_to_tensor
+
+    if not bf16_native():
+        pytest.skip("this CPU has no native bfloat16")
+    torch.manual_seed(0)
+    enc = ConvEncoder(40)
+    x = images_to_tensor(_squares(8)[0])
+    with torch.no_grad():
+        fp32, bf16 = enc(x), enc(x, bf16=True)
+    assert fp32.dtype == bf16.dtype == torch.float32
+    assert not torch.equal(fp32, bf16)
+    assert torch.allclose(fp32, bf16, atol=0.05)  # positions in [-1, 1]

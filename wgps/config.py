@@ -328,12 +328,14 @@ class VisionConfig:
     """Images in the dataset (its objects at random placements, arm at random or reaching)."""
     objects: list[str] = field(default_factory=lambda: ["cylinder", "cube", "sphere", "parts-primitives"])
     """Objects of the dataset, the images split evenly (catalogue names, mesh paths, part sets)."""
-    epochs: Annotated[int, Range(ge=1)] = 30
+    epochs: Annotated[int, Range(ge=1)] = 40
     """Training epochs."""
-    batch_size: Annotated[int, Range(ge=1)] = 64
+    batch_size: Annotated[int, Range(ge=1)] = 32
     """Images per Adam step."""
-    lr: Annotated[float, Range(gt=0)] = 1e-3
+    lr: Annotated[float, Range(gt=0)] = 2e-3
     """Adam's initial learning rate (decayed to 0 on a cosine over the epochs)."""
+    precision: Literal["auto", "bf16", "fp32"] = "auto"
+    """Number format of the conv layers while training: "auto" is bf16 where the CPU has it natively."""
     conv1_init: str = ""
     """File with first-layer weights [32, 3, 7, 7] (e.g. cut from an ImageNet net); empty: random."""
     dir: str = "runs/vision"

@@ -54,9 +54,15 @@ class ConvEncoder(nn.Module):
             h = self.conv(torch.zeros(1, 3, image_size, image_size)).shape[-1]
         self.softmax = SpatialSoftmax(h, h)
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
-        """image: [B, 3, H, W] float in [0, 1] -> feature points [B, 64]."""
-        return self.softmax(self.conv(image))
+    def forward(self, image: torch.Tensor, bf16: bool = False) -> torch.Tensor:
+        """image: [B, 3, H, W] float in [0, 1] -> feature points [B, 64].
+
+        ``bf16`` runs the conv layers in bfloat16 (autocast; on CPUs with AMX or AVX512-BF16 about 2x
+        faster to train); the spatial softmax stays in float32, where sub-cell positions are resolved.
+        """
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            maps = self.conv(image)
+        return self.softmax(maps.float())
 
 
 class VisionNet(nn.Module):
@@ -69,9 +75,9 @@ class VisionNet(nn.Module):
         self.register_buffer("label_mean", torch.zeros(18))
         self.register_buffer("label_std", torch.ones(18))
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
+    def forward(self, image: torch.Tensor, bf16: bool = False) -> torch.Tensor:
         """Predictions scaled by (label_mean, label_std) into (0, 1); ``predict`` gives metres."""
-        return self.head(self.encoder(image))
+        return self.head(self.encoder(image, bf16))
 
     def predict(self, image: torch.Tensor) -> torch.Tensor:
         return self.forward(image) * self.label_std + self.label_mean

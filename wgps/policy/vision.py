@@ -1,6 +1,6 @@
 """Vision pre-training: a rendered dataset of primitive shapes with the arm at random or reaching, and the net.
 
-    python -m wgps.policy.vision [--config configs/world.toml] [--images 3000] [--epochs 30]
+    python -m wgps.policy.vision [--config configs/world.toml] [--images 3000] [--epochs 40]
                                  [--out runs/vision] [--conv1-init PATH]   (or --vision.KEY VALUE)
 
 The dataset: each image shows one object of ``vision.objects`` (by default the three catalogue
@@ -141,9 +141,13 @@ def train_vision(
     seed: int = 0,
     conv1_init: Path | None = None,
     progress: bool = True,
+    bf16: bool = False,
 ):
     """Train :class:`VisionNet` (Adam with a cosine-decayed rate, MSE on normalised labels); returns (net,
-    metrics with held-out error [cm])."""
+    metrics with held-out error [cm], measured in float32 as the policy runs the layers).
+
+    ``bf16`` trains the conv layers in bfloat16 (see :class:`~wgps.policy.networks.ConvEncoder`).
+    """
     import torch
 
     from wgps.policy.networks import VisionNet, images_to_tensor
@@ -177,7 +181,7 @@ def train_vision(
         total = 0.0
         for i in range(0, len(train), batch_size):
             idx = train[i : i + batch_size]
-            pred = net(images_to_tensor(images[idx]))
+            pred = net(images_to_tensor(images[idx]), bf16)
             loss = torch.mean((pred - (y[idx] - net.label_mean) / net.label_std) ** 2)
             opt.zero_grad()
             loss.backward()
@@ -195,6 +199,16 @@ def train_vision(
         "test_object_error_cm": float(100 * err[:, 3:].mean()),
     }
     return net, metrics
+
+
+def bf16_native() -> bool:
+    """Whether this CPU runs bfloat16 natively (AMX or AVX512-BF16); elsewhere it is emulated, and slower."""
+    import torch
+
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
 
 
 def _key(*parts) -> str:
@@ -222,7 +236,8 @@ def pretrained_vision(cfg: WorldConfig, progress: bool = True):
     dataset = (v.images, scene, ARM_SPREAD.tolist(), PLACE_SPREAD, v.objects, REACH_FRACTION, REACH_NOISE)
     data_dir = root / f"dataset_{_key(*dataset)}"
     conv1 = Path(v.conv1_init) if v.conv1_init else None
-    net_path = data_dir / f"vision_{_key(v.epochs, v.batch_size, v.lr, str(conv1), 'cosine')}.pt"
+    bf16 = v.precision == "bf16" or (v.precision == "auto" and bf16_native())
+    net_path = data_dir / f"vision_{_key(v.epochs, v.batch_size, v.lr, str(conv1), 'cosine', bf16)}.pt"
     seconds = {"dataset": 0.0, "vision": 0.0}
     t0 = time.perf_counter()
     if not (data_dir / "complete.json").is_file():
@@ -236,10 +251,10 @@ def pretrained_vision(cfg: WorldConfig, progress: bool = True):
     images, labels = load_dataset(data_dir)
     t1 = time.perf_counter()
     net, metrics = train_vision(
-        images, labels, v.epochs, v.batch_size, v.lr, seed=cfg.seed, conv1_init=conv1, progress=progress
+        images, labels, v.epochs, v.batch_size, v.lr, seed=cfg.seed, conv1_init=conv1, progress=progress, bf16=bf16
     )
     seconds["vision"] = time.perf_counter() - t1
-    metrics.update(images=int(len(images)), train_seconds=seconds["vision"])
+    metrics.update(images=int(len(images)), train_seconds=seconds["vision"], bf16=bf16)
     buf = io.BytesIO()
     torch.save({"net": net.state_dict(), "metrics": metrics}, buf)
     atomic_write(net_path, buf.getvalue())
