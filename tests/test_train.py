@@ -57,12 +57,16 @@ def test_train_smoke_and_run_folder(tmp_path):
     assert again.returncode == 2 and "pass --resume" in again.stderr
     other = run("--out", str(out), *TINY, "--cost.w_u", "0.5")
     assert other.returncode == 2 and "another config" in other.stderr and "Traceback" not in other.stderr
+    reseeded = run("--out", str(out), *TINY, "--seed", "1")  # --seed sets the config's top-level seed
+    assert reseeded.returncode == 2 and "another config" in reseeded.stderr
 
 
 def test_bad_config_key_is_one_line(tmp_path):
     r = run("--out", str(tmp_path / "x"), "--trajopt.kl_stepp", "0.1")
     assert r.returncode == 2
     assert "unknown config key trajopt.'kl_stepp' (did you mean 'kl_step'?)" in r.stderr and "Traceback" not in r.stderr
+    r = run("--out", str(tmp_path / "x"), "--seed", "one")
+    assert r.returncode == 2 and "config key 'seed' expects int, got 'one'" in r.stderr and "Traceback" not in r.stderr
 
 
 def tiny_mdgps(vision_dir) -> list[str]:

@@ -355,6 +355,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dynamics", choices=list(KINDS), default=None, help="shorthand for --dynamics.kind")
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<config name>[_<dynamics>])")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last complete iteration")
+    p.add_argument("--seed", default=None, help="the config's top-level seed (placements, noise, vision data set)")
     p.add_argument(
         "--workers",
         type=int,
@@ -373,6 +374,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.dynamics:
         overrides.append(f"dynamics.kind={args.dynamics}")
+    if args.seed is not None:
+        overrides.append(f"seed={args.seed}")
     cfg = load_config(WorldConfig, args.config, overrides)
     default_kind = DynamicsConfig().kind
     name = Path(args.config).stem + (
