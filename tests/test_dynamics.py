@@ -207,6 +207,34 @@ def test_analytic_fitted_keeps_the_prior_where_the_samples_do_not_explore():
         assert np.abs(dyn.predict(xm, um, t) - target).max() < 0.05 * prior_err
 
 
+@pytest.mark.slow
+def test_diverged_tape_steps_are_linearised_by_finite_differences(short_samples, monkeypatch, capfd):
+    """A tape step that diverges (here: made to) takes the finite differences' Jacobian there, close to
+    what the tape would have given; the other steps keep the tape's."""
+    from wgps.dynamics import analytic
+
+    monkeypatch.setattr(analytic, "FD_POINTS", 3)  # the 4 diverged steps: a batch of 3, then 1 padded
+    dyn = analytic.AnalyticDynamics(make_world(1), T)
+    Fm_tape, _ = dyn.linearize_mean(short_samples)
+    tape_linearize = dyn.linearizer.linearize
+
+    def diverging(x, u, condition):
+        x_next, F = tape_linearize(x, u, condition)
+        F[[0, 2, 3, 4], 0, 0] = [np.nan, np.inf, 1e11, -np.inf]
+        return x_next, F
+
+    monkeypatch.setattr(dyn.linearizer, "linearize", diverging)
+    Fm, _ = dyn.linearize_mean(short_samples)
+    assert dyn.fd_steps == 4 and dyn.repaired_steps == 0
+    assert "diverged at t = [0, 2, 3, 4]: those steps by finite differences" in capfd.readouterr().err
+    assert np.array_equal(Fm[1], Fm_tape[1])
+    cols = list(range(14)) + list(range(32, 39))
+    for t in (0, 2, 3, 4):
+        err = np.abs(Fm[t][:, cols] - Fm_tape[t][:, cols]).max() / np.abs(Fm_tape[t][:, cols]).max()
+        assert 0 < err < 1e-2, t  # one-sided differences at fd_eps = 1e-3
+    assert np.all(Fm[:, :, 14:32] == 0.0)
+
+
 def test_diverged_tape_steps_take_their_neighbours_jacobian():
     from wgps.dynamics.analytic import JACOBIAN_LIMIT, repair_diverged_steps
 

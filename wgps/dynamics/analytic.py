@@ -37,8 +37,13 @@ DU = DQ
 JACOBIAN_LIMIT = 1e5
 """Largest believable |entry| of a step Jacobian. In contact the tape's Jacobians reach a few
 hundred; past a few steps of deep finger contact the reverse pass through the stiff contact force
-can diverge (1e11 to inf measured while the forward step stayed finite), and such a step is
-replaced by its nearest believable neighbour in time."""
+can diverge (1e11 to inf measured while the forward step stayed finite). Such a step is linearised
+again by finite differences of the forward step; only where those diverge too does it take its
+nearest believable neighbour's Jacobian."""
+
+FD_POINTS = 4
+"""Diverged steps linearised by finite differences together: a replica of FD_POINTS x 22 worlds,
+built on a World's first divergence (most fits never need it)."""
 
 
 @wp.kernel
@@ -60,11 +65,17 @@ def _seed_row(row: int, grad: wp.array2d[float]):
     grad[w, row] = 1.0
 
 
+def diverged_steps(F: np.ndarray) -> np.ndarray:
+    """Indices [K] of the steps of F [T-1, dX, dX+dU] whose Jacobian is non-finite or above JACOBIAN_LIMIT."""
+    return np.flatnonzero(~(np.abs(F).max(axis=(1, 2)) <= JACOBIAN_LIMIT))  # NaN compares False
+
+
 def repair_diverged_steps(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(F, bad): F [T-1, dX, dX+dU] with each diverged step (non-finite, or above JACOBIAN_LIMIT) replaced
-    by the nearest good step in time, and the indices [K] of the replaced steps."""
-    good = np.abs(F).max(axis=(1, 2)) <= JACOBIAN_LIMIT  # a NaN propagates through max and compares False
-    bad = np.flatnonzero(~good)
+    """(F, bad): F [T-1, dX, dX+dU] with each diverged step (:func:`diverged_steps`) replaced by the
+    nearest good step in time, and the indices [K] of the replaced steps."""
+    bad = diverged_steps(F)
+    good = np.ones(len(F), dtype=bool)
+    good[bad] = False
     if len(bad) == 0:
         return F, bad
     if len(bad) == len(F):
@@ -271,10 +282,14 @@ class AnalyticDynamics(Dynamics):
     shared = True
 
     def __init__(self, world: World, horizon: int, mode: str = "tape", covar_floor: float = 1e-6, fd_eps: float = 1e-3):
+        self.world, self.fd_eps = world, fd_eps
         self.linearizer = StepLinearizer(world, horizon - 1, mode=mode, fd_eps=fd_eps)
+        self._fd: StepLinearizer | None = None
         self.covar_floor = covar_floor
+        self.fd_steps = 0
+        """How many diverged tape steps were linearised again by finite differences, over all fits."""
         self.repaired_steps = 0
-        """How many diverged step Jacobians were replaced by a neighbour's, over all fits."""
+        """How many diverged step Jacobians (tape and finite differences) took a neighbour's, over all fits."""
 
     @classmethod
     def build(cls, cfg: WorldConfig, world: World, horizon: int) -> AnalyticDynamics:
@@ -297,20 +312,37 @@ class AnalyticDynamics(Dynamics):
         x_next, F = self.linearizer.linearize(xbar[:-1], ubar[:-1], samples.placement[0])
         if not np.isfinite(x_next).all():
             raise SimulationError("the simulation produced non-finite states while linearising the mean trajectory")
+        diverged = diverged_steps(F)
+        notes = []
+        if len(diverged) and self.linearizer.mode == "tape":
+            F = F.copy()
+            F[diverged] = self.fd_jacobians(xbar[:-1], ubar[:-1], samples.placement[0], diverged)
+            self.fd_steps += len(diverged)
+            notes.append(f"the tape's Jacobian diverged at t = {diverged.tolist()}: those steps by finite differences")
         F, bad = repair_diverged_steps(F)
         if len(bad):
             self.repaired_steps += len(bad)
-            print(
-                f"note: analytic dynamics: the tape's Jacobian diverged at t = {bad.tolist()}; "
-                "using the nearest step's",
-                file=sys.stderr,
-            )
+            notes.append(f"the finite differences diverged at t = {bad.tolist()}: those take the nearest step's")
+        if notes:
+            print("note: analytic dynamics: " + "; ".join(notes), file=sys.stderr)
         Fm = np.concatenate([F, F[-1:]], axis=0)
         xu = np.concatenate([xbar, ubar], axis=1)
         fv = np.zeros((T, samples.dX))
         fv[:-1] = x_next - np.einsum("tij,tj->ti", F, xu[:-1])
         fv[-1] = fv[-2]
         return Fm, fv
+
+    def fd_jacobians(self, x: np.ndarray, u: np.ndarray, placement: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """F [K, dX, dX+dU] at ``steps`` [K] of the points x: [P, dX], u: [P, dU], by one-sided finite
+        differences (``fd_eps``), FD_POINTS steps per batch of worlds."""
+        if self._fd is None:
+            self._fd = StepLinearizer(self.world, FD_POINTS, mode="fd", fd_eps=self.fd_eps)
+        out = []
+        for i in range(0, len(steps), FD_POINTS):
+            chunk = steps[i : i + FD_POINTS]
+            points = np.resize(chunk, FD_POINTS)  # a short last batch repeats its steps
+            out.append(self._fd.linearize(x[points], u[points], placement)[1][: len(chunk)])
+        return np.concatenate(out)
 
     def fit(self, samples: Samples) -> LinearDynamics:
         Fm, fv = self.linearize_mean(samples)
