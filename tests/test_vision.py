@@ -7,7 +7,7 @@ import pytest
 
 from wgps.config import WorldConfig, load_config
 from wgps.errors import WgpsError
-from wgps.policy.vision import bf16_native, generate_dataset, load_dataset, train_vision
+from wgps.policy.vision import bf16_native, check_objects, generate_dataset, load_dataset, train_vision
 
 
 def _squares(n: int, size: int = 40, seed: int = 0):
@@ -58,10 +58,26 @@ def test_rendered_dataset(tmp_path, one_torch_thread):
     reach = np.linalg.norm(labels[:, :9].reshape(12, 3, 3).mean(1) - labels[:, 9:].reshape(12, 3, 3).mean(1), axis=1)
     assert reach.min() < 0.5 * np.median(reach), reach
     _, untrained = train_vision(images, labels, epochs=0, batch_size=4, progress=False)
-    _, trained = train_vision(images, labels, epochs=3, batch_size=4, progress=False)
+    net, trained = train_vision(images, labels, epochs=3, batch_size=4, progress=False)
     assert len(trained["train_loss"]) == 3 and trained["train_loss"][-1] < trained["train_loss"][0]
     # Even a few epochs on 11 images beat the untrained net on the held-out image.
     assert trained["test_gripper_error_cm"] < untrained["test_gripper_error_cm"]
+    # --check: the net on new images of objects it never saw, one row per object, batches merged.
+    rows = check_objects(net, cfg, ["nut", "sphere"], 3, tmp_path / "check", progress=False)
+    assert [(r["object"], r["images"]) for r in rows] == [("nut", 3), ("sphere", 3)]
+    assert all(0 < r["object_centre_xy_cm"] <= r["object_error_cm"] + 1e-6 for r in rows)
+
+
+def test_random_colours_are_a_share_of_any_colour():
+    from wgps.policy.vision import random_colours
+
+    rgb = random_colours(4000, 0.5, np.random.default_rng(0))
+    own = np.isnan(rgb).all(axis=1)
+    assert np.isnan(rgb).any(axis=1).sum() == own.sum() and abs(own.mean() - 0.5) < 0.03
+    given = rgb[~own]
+    assert given.min() >= 0.0 and given.max() <= 1.0 and given.max(axis=1).min() >= 0.25  # brightness >= 0.25
+    assert (np.ptp(given, axis=1) < 0.05).mean() > 0.02  # greys too, not only saturated hues
+    assert np.isnan(random_colours(10, 0.0, np.random.default_rng(0))).all()
 
 
 def test_missing_dataset_is_named(tmp_path):

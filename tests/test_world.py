@@ -125,6 +125,23 @@ def test_image_shows_the_object(cylinder_world):
     w.reset()
 
 
+def test_object_colours_change_only_the_objects_pixels(cylinder_world):
+    w = cylinder_world
+    w.reset()
+    own = w.render()[0]
+    w.set_object_colours(np.array([[1.0, 0.5, 0.0]]))
+    orange = w.render()[0]
+    changed = np.any(own != orange, axis=-1)
+    assert 10 < changed.sum() < 2000  # the object's pixels (as in test_image_shows_the_object), no others
+    hit = orange[changed].astype(int)
+    assert (hit[:, 0] > hit[:, 2]).mean() > 0.9  # orange now where the cylinder was blue
+    w.set_object_colours(np.full((1, 3), np.nan))  # NaN: its own colour again
+    assert np.array_equal(w.render()[0], own)
+    with pytest.raises(WgpsError, match=r"object colours must be \[1, 3\]"):
+        w.set_object_colours(np.zeros((2, 3)))
+    w.set_object_colours(None)
+
+
 def test_bad_torques_and_nan(cylinder_world):
     w = cylinder_world
     w.reset()

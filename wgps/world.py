@@ -188,6 +188,9 @@ class World:
         self.t = 0
         self.grasps: list[GraspPosture] = []
         self._camera = None
+        self._object_colours: np.ndarray | None = None
+        """[shapes, 3] the model's own shape colours, kept by the first set_object_colours."""
+        self._object_shapes: np.ndarray | None = None
         #: Optional :class:`wgps.recording.Recorder` that logs a frame after every control step.
         self.recorder = None
         self.reset()
@@ -584,6 +587,24 @@ class World:
         return self._gravity.numpy()[self.arm_dofs].astype(np.float64)
 
     # -- arm placement -----------------------------------------------------------------------
+
+    def set_object_colours(self, rgb: np.ndarray | None) -> None:
+        """Draw each world's object in ``rgb: [W, 3]`` (sRGB in [0, 1]) in :meth:`render`; a NaN row or None:
+        its own colour."""
+        if self._object_colours is None:
+            self._object_shapes = np.flatnonzero(np.isin(self.model.shape_body.numpy(), self.object_body))
+            self._object_colours = self.model.shape_color.numpy().copy()  # on the CPU .numpy() is a view
+        colours = self._object_colours.copy()
+        if rgb is not None:
+            rgb = np.asarray(rgb, dtype=np.float32)
+            if rgb.shape != (self.num_worlds, 3):
+                raise WgpsError(f"object colours must be [{self.num_worlds}, 3], got {rgb.shape}")
+            world_of_body = {int(b): w for w, b in enumerate(self.object_body)}
+            body = self.model.shape_body.numpy()[self._object_shapes]
+            shape_rgb = rgb[[world_of_body[int(b)] for b in body]]
+            given = np.isfinite(shape_rgb).all(axis=1)
+            colours[self._object_shapes[given]] = shape_rgb[given]
+        self.model.shape_color.assign(colours)  # the renderer reads this array in place
 
     def set_arm(self, q_arm: np.ndarray, finger_q: float | None = None):
         """Teleport the arms to ``q_arm: [W, 7]`` at rest (objects untouched)."""

@@ -7,7 +7,8 @@ The dataset: each image shows one object of ``vision.objects`` (by default the t
 primitives and the generated primitives of varied size, ``parts-primitives``, the images split
 evenly between them) at a random placement on the table, and the arm either at a random
 configuration near its initial pose or, like the policy's own images, part of the way from there
-to the object's grasping posture (:data:`REACH_FRACTION` of the images); the label is the gripper's
+to the object's grasping posture (:data:`REACH_FRACTION` of the images), and in a share of the
+images (``vision.random_colours``) the object in a random colour; the label is the gripper's
 3 points and the object's 3 grasp-posture points in the world [m] (as the state encodes them).
 It is written once as .npz shards under ``<vision.dir>/dataset_<hash>`` and reused; so is the
 trained net (see :func:`pretrained_vision`).
@@ -20,6 +21,7 @@ be downloaded here, so the layer starts random unless ``--conv1-init`` names a f
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import io
 import json
@@ -84,6 +86,8 @@ def generate_dataset(
                 q = np.where(reach[:, None], q_reach, q)
             q = np.clip(q, lo, hi)
             world.set_arm(q)
+            if cfg.vision.random_colours > 0:
+                world.set_object_colours(random_colours(W, cfg.vision.random_colours, rng))
             images = world.render()[:n]
             labels = np.concatenate(
                 [world.points_at(world.hand_poses()).reshape(W, 9), world.target_points.reshape(W, 9)], axis=1
@@ -98,6 +102,17 @@ def generate_dataset(
         bar.close()
     (out / "complete.json").write_text(json.dumps({"images": n_images, "shards": [p.name for p in shards]}))
     return shards
+
+
+def random_colours(n: int, share: float, rng: np.random.Generator) -> np.ndarray:
+    """[n, 3] sRGB object colours: a ``share`` of them uniform in hue, saturation and brightness (>= 0.25),
+    the others NaN (the object's own colour)."""
+    import colorsys
+
+    hsv = rng.uniform([0.0, 0.0, 0.25], [1.0, 1.0, 1.0], (n, 3))
+    rgb = np.array([colorsys.hsv_to_rgb(*c) for c in hsv])
+    rgb[rng.uniform(0.0, 1.0, n) >= share] = np.nan
+    return rgb
 
 
 def load_dataset(out: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -234,6 +249,8 @@ def pretrained_vision(cfg: WorldConfig, progress: bool = True):
     }
     scene["sim"].pop("graph_capture")  # how the substeps are launched changes no number
     dataset = (v.images, scene, ARM_SPREAD.tolist(), PLACE_SPREAD, v.objects, REACH_FRACTION, REACH_NOISE)
+    if v.random_colours > 0:  # the datasets made before random colours keep their names
+        dataset += (("random_colours", v.random_colours),)
     data_dir = root / f"dataset_{_key(*dataset)}"
     conv1 = Path(v.conv1_init) if v.conv1_init else None
     bf16 = v.precision == "bf16" or (v.precision == "auto" and bf16_native())
@@ -262,6 +279,46 @@ def pretrained_vision(cfg: WorldConfig, progress: bool = True):
     return net, metrics, seconds
 
 
+def check_objects(
+    net, cfg: WorldConfig, objects: list[str], images: int, out: Path, progress: bool = True
+) -> list[dict]:
+    """The net's error on freshly rendered images of each of ``objects`` in its own colour (parts it may
+    never have seen), one row per object: mean gripper and object point errors and the object's grasp
+    centre error in the table plane [cm]."""
+    import torch
+
+    from wgps.policy.networks import images_to_tensor
+
+    ccfg = dataclasses.replace(cfg, vision=dataclasses.replace(cfg.vision, objects=objects, random_colours=0))
+    # Another seed than the training set's: other placements and arm configurations.
+    shards = generate_dataset(ccfg, images * len(expand_objects(objects)), out, seed=cfg.seed + 1, progress=progress)
+    rows = []
+    net.eval()
+    for path in shards:
+        with np.load(path) as z:
+            with torch.no_grad():
+                pred = net.predict(images_to_tensor(z["images"])).numpy().reshape(-1, 6, 3)
+            label = z["labels"].reshape(-1, 6, 3)
+        err = np.linalg.norm(pred - label, axis=-1)
+        centre = np.linalg.norm((pred[:, 3:] - label[:, 3:]).mean(axis=1)[:, :2], axis=-1)
+        index, name = path.stem.split("_", 1)[0], path.stem.split("_", 1)[1].rsplit("_", 1)[0]
+        if rows and rows[-1]["_index"] == index:  # a later batch of the same object
+            rows[-1]["_err"].append(err)
+            rows[-1]["_centre"].append(centre)
+        else:
+            rows.append({"object": name, "_index": index, "_err": [err], "_centre": [centre]})
+    for row in rows:
+        err, centre = np.concatenate(row.pop("_err")), np.concatenate(row.pop("_centre"))
+        del row["_index"]
+        row.update(
+            images=len(err),
+            gripper_error_cm=float(100 * err[:, :3].mean()),
+            object_error_cm=float(100 * err[:, 3:].mean()),
+            object_centre_xy_cm=float(100 * centre.mean()),
+        )
+    return rows
+
+
 @cli_main
 def main(argv: list[str] | None = None) -> int:
     argv, overrides = split_cli_overrides(sys.argv[1:] if argv is None else argv)
@@ -271,6 +328,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--epochs", type=int, default=None, help="training epochs (vision.epochs)")
     p.add_argument("--out", type=Path, default=None, help="dataset and net folder (vision.dir)")
     p.add_argument("--conv1-init", type=Path, default=None, help="first-layer weights file (vision.conv1_init)")
+    p.add_argument(
+        "--check",
+        default="",
+        help="then measure the net on new images of these objects (names, mesh paths, part sets), e.g. "
+        "duck,nut,mechanical_part or your own part",
+    )
+    p.add_argument("--check-images", type=int, default=50, help="images per checked object")
     args = p.parse_args(argv)
     for flag, key in (
         (args.images, "images"),
@@ -291,6 +355,18 @@ def main(argv: list[str] | None = None) -> int:
         f"({metrics['images']} images; dataset {seconds['dataset']:.0f} s, training "
         f"{metrics['train_seconds']:.0f} s); kept in {cfg.vision.dir}"
     )
+    if args.check:
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            rows = check_objects(net, cfg, args.check.split(","), args.check_images, Path(tmp))
+        print("| object | images | gripper error [cm] | object error [cm] | object centre, table plane [cm] |")
+        print("|---|---|---|---|---|")
+        for r in rows:
+            print(
+                f"| {r['object']} | {r['images']} | {r['gripper_error_cm']:.2f} | {r['object_error_cm']:.2f} "
+                f"| {r['object_centre_xy_cm']:.2f} |"
+            )
     return 0
 
 
