@@ -328,9 +328,8 @@ class VisionConfig:
     """Images in the dataset (its objects at random placements, arm at random or reaching)."""
     objects: list[str] = field(default_factory=lambda: ["cylinder", "cube", "sphere", "parts-primitives"])
     """Objects of the dataset, the images split evenly (catalogue names, mesh paths, part sets)."""
-    random_colours: Annotated[float, Range(ge=0, le=1)] = 0.5
-    """Share of the images whose object is drawn in a random colour (any hue, saturation, brightness >= 0.25):
-    a user's part may have any colour, the table's included."""
+    random_colours: Annotated[float, Range(ge=0, le=1)] = 0.0
+    """Share of the images with the object in a random colour (any hue and saturation); 0.5 measured no gain."""
     epochs: Annotated[int, Range(ge=1)] = 40
     """Training epochs."""
     batch_size: Annotated[int, Range(ge=1)] = 32
