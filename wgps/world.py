@@ -191,6 +191,8 @@ class World:
         self._object_colours: np.ndarray | None = None
         """[shapes, 3] the model's own shape colours, kept by the first set_object_colours."""
         self._object_shapes: np.ndarray | None = None
+        """[S] the objects' shapes, and [S] the world of each (both found by the first set_object_colours)."""
+        self._object_shape_world: np.ndarray | None = None
         #: Optional :class:`wgps.recording.Recorder` that logs a frame after every control step.
         self.recorder = None
         self.reset()
@@ -592,16 +594,17 @@ class World:
         """Draw each world's object in ``rgb: [W, 3]`` (sRGB in [0, 1]) in :meth:`render`; a NaN row or None:
         its own colour."""
         if self._object_colours is None:
-            self._object_shapes = np.flatnonzero(np.isin(self.model.shape_body.numpy(), self.object_body))
+            body = self.model.shape_body.numpy()
+            self._object_shapes = np.flatnonzero(np.isin(body, self.object_body))
+            # object_body rises with the world index: a shape's world is its body's rank
+            self._object_shape_world = np.searchsorted(self.object_body, body[self._object_shapes])
             self._object_colours = self.model.shape_color.numpy().copy()  # on the CPU .numpy() is a view
         colours = self._object_colours.copy()
         if rgb is not None:
             rgb = np.asarray(rgb, dtype=np.float32)
             if rgb.shape != (self.num_worlds, 3):
                 raise WgpsError(f"object colours must be [{self.num_worlds}, 3], got {rgb.shape}")
-            world_of_body = {int(b): w for w, b in enumerate(self.object_body)}
-            body = self.model.shape_body.numpy()[self._object_shapes]
-            shape_rgb = rgb[[world_of_body[int(b)] for b in body]]
+            shape_rgb = rgb[self._object_shape_world]
             given = np.isfinite(shape_rgb).all(axis=1)
             colours[self._object_shapes[given]] = shape_rgb[given]
         self.model.shape_color.assign(colours)  # the renderer reads this array in place

@@ -24,6 +24,7 @@ import argparse
 import dataclasses
 import hashlib
 import io
+import itertools
 import json
 import math
 import sys
@@ -294,27 +295,25 @@ def check_objects(
     shards = generate_dataset(ccfg, images * len(expand_objects(objects)), out, seed=cfg.seed + 1, progress=progress)
     rows = []
     net.eval()
-    for path in shards:
-        with np.load(path) as z:
-            with torch.no_grad():
-                pred = net.predict(images_to_tensor(z["images"])).numpy().reshape(-1, 6, 3)
-            label = z["labels"].reshape(-1, 6, 3)
+    # The shards come in object order, named <object index>_<name>_<first image>.
+    for _, group in itertools.groupby(shards, key=lambda path: path.stem.split("_", 1)[0]):
+        group = list(group)
+        pred, label = [], []
+        for path in group:
+            with np.load(path) as z, torch.no_grad():
+                pred.append(net.predict(images_to_tensor(z["images"])).numpy().reshape(-1, 6, 3))
+                label.append(z["labels"].reshape(-1, 6, 3))
+        pred, label = np.concatenate(pred), np.concatenate(label)
         err = np.linalg.norm(pred - label, axis=-1)
         centre = np.linalg.norm((pred[:, 3:] - label[:, 3:]).mean(axis=1)[:, :2], axis=-1)
-        index, name = path.stem.split("_", 1)[0], path.stem.split("_", 1)[1].rsplit("_", 1)[0]
-        if rows and rows[-1]["_index"] == index:  # a later batch of the same object
-            rows[-1]["_err"].append(err)
-            rows[-1]["_centre"].append(centre)
-        else:
-            rows.append({"object": name, "_index": index, "_err": [err], "_centre": [centre]})
-    for row in rows:
-        err, centre = np.concatenate(row.pop("_err")), np.concatenate(row.pop("_centre"))
-        del row["_index"]
-        row.update(
-            images=len(err),
-            gripper_error_cm=float(100 * err[:, :3].mean()),
-            object_error_cm=float(100 * err[:, 3:].mean()),
-            object_centre_xy_cm=float(100 * centre.mean()),
+        rows.append(
+            {
+                "object": group[0].stem.split("_", 1)[1].rsplit("_", 1)[0],
+                "images": len(err),
+                "gripper_error_cm": float(100 * err[:, :3].mean()),
+                "object_error_cm": float(100 * err[:, 3:].mean()),
+                "object_centre_xy_cm": float(100 * centre.mean()),
+            }
         )
     return rows
 
