@@ -197,6 +197,30 @@ def untrained_policy(tmp_path_factory):
     return root
 
 
+def test_a_policy_runs_only_under_the_camera_it_was_trained_on(tmp_path):
+    import torch
+
+    from wgps.config import to_dict
+    from wgps.policy.networks import PolicyNet
+    from wgps.policy.policy import GaussianPolicy, camera_mismatch, load_policy, save_policy
+    from wgps.scene.stage import load_task
+
+    cfg = load_config(WorldConfig, PROJECT_ROOT / "configs/mdgps_cylinder.toml")
+    view = load_task(cfg.scene).camera.view()
+    assert camera_mismatch(view, view) is None and camera_mismatch(None, view) is None  # None: an older file
+    moved = json.loads(json.dumps(view))
+    moved["camera_to_world"][2][3] += 0.05
+    assert "trained with the camera at" in camera_mismatch(moved, view)
+    wider = {**view, "vertical_fov_deg": view["vertical_fov_deg"] + 5}
+    assert camera_mismatch(wider, view) is not None
+    torch.manual_seed(0)
+    save_policy(tmp_path / "policy.pt", GaussianPolicy(PolicyNet(cfg.camera.height)), to_dict(cfg), "test", moved)
+    assert load_policy(tmp_path)[0].camera == moved
+    r = evaluate("--policy", str(tmp_path), "--objects", "cylinder", "--trials", "1", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "trained with the camera at" in r.stderr and "--scene.stage" in r.stderr
+
+
 @pytest.mark.slow
 def test_evaluate_writes_tables_and_reports_unholdable(untrained_policy):
     root = untrained_policy

@@ -31,6 +31,7 @@ FUZZ = dict(deadline=None, database=None, suppress_health_check=[HealthCheck.too
 
 OBJECTS_DIR = PROJECT_ROOT / "scenes" / "objects"
 TASK_TEXT = (PROJECT_ROOT / "scenes" / "task.usda").read_text().replace("@./objects/", f"@{OBJECTS_DIR}/")
+FOCAL = re.search(r"focalLength = [0-9.]+", TASK_TEXT).group(0)  # whatever the stage's camera has
 _names = itertools.count()
 
 
@@ -293,7 +294,7 @@ def _bad_stage(tmp_path, name: str, old: str, new: str):
 
 
 def test_stage_messages_name_value_and_place(tmp_path):
-    f0 = _bad_stage(tmp_path, "f0.usda", "focalLength = 28.786695", "focalLength = 0")
+    f0 = _bad_stage(tmp_path, "f0.usda", FOCAL, "focalLength = 0")
     assert scene_stage.validate_stage(scene_stage._open_stage(f0)) == [
         "camera /World/Camera.focalLength = 0.0: must be a finite number > 0 [mm]"
     ]
@@ -322,7 +323,7 @@ def test_declared_resolution_is_read(tmp_path):
 @pytest.mark.slow
 def test_command_lines_print_one_error_line(tmp_path):
     """Bad stages and meshes end the tools with a message and a non-zero status, never a traceback."""
-    f0 = _bad_stage(tmp_path, "f0.usda", "focalLength = 28.786695", "focalLength = 0")
+    f0 = _bad_stage(tmp_path, "f0.usda", FOCAL, "focalLength = 0")
     syntax = _bad_stage(tmp_path, "syntax.usda", "float focalLength", "float focalLength focalLength")
     wide = _bad_stage(tmp_path, "wide.usda", "(150, 150)", "(320, 240)")
     wide.write_text(wide.read_text().replace("horizontalAperture = 20.955", "horizontalAperture = 27.94"))

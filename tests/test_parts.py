@@ -73,8 +73,41 @@ def test_sets_are_listed_and_complete():
         parts.part_set("parts-primitives:nut")
 
 
+def _numbers_close(a, b, path: Path) -> None:
+    """The same JSON structure, numbers equal to 1e-4 relative."""
+    if isinstance(a, dict):
+        assert sorted(a) == sorted(b), path
+        for k in a:
+            _numbers_close(a[k], b[k], path)
+    elif isinstance(a, list):
+        assert len(a) == len(b), path
+        for x, y in zip(a, b):
+            _numbers_close(x, y, path)
+    elif isinstance(a, float):
+        assert np.isclose(a, b, rtol=1e-4, atol=1e-9), f"{path}: {a} != {b}"
+    else:
+        assert a == b, f"{path}: {a!r} != {b!r}"
+
+
+def _assert_same_part(kept: Path, made: Path) -> None:
+    """Another CPU (AVX2 against AVX-512) can order a boolean's triangles differently and round the last
+    digit otherwise: the parts must still be the same solids, with the same recorded properties."""
+    if kept.suffix == ".json":
+        _numbers_close(json.loads(kept.read_text()), json.loads(made.read_text()), kept)
+    elif kept.suffix == ".stl":
+        a, b = trimesh.load_mesh(kept), trimesh.load_mesh(made)
+        assert np.allclose(a.bounds, b.bounds, atol=1e-6), f"{kept} differs"
+        assert np.isclose(a.volume, b.volume, rtol=1e-4) and np.isclose(a.area, b.area, rtol=1e-4), f"{kept} differs"
+        assert len(a.faces) == len(b.faces), f"{kept} differs"
+    else:  # the USD copy of the STL: its solid and its physics
+        (ga, ma), (gb, mb) = usd_mesh(kept), usd_mesh(made)
+        assert np.allclose(ga.bounds, gb.bounds, atol=1e-6) and np.isclose(ga.volume, gb.volume, rtol=1e-4), kept
+        assert np.isclose(ma, mb, rtol=1e-4), f"{kept}: mass {ma} != {mb}"
+
+
 def test_tool_is_deterministic_and_the_sets_are_up_to_date(tmp_path, capsys):
-    """Regenerating both sets reproduces the checked-in files byte for byte; another seed gives other parts."""
+    """Regenerating the sets reproduces the checked-in parts (the same manifest and the same solids); another
+    seed gives other parts."""
     tool = make_parts_tool()
     assert tool.main(["--out", str(tmp_path)]) == 0
     for folder in SETS.values():
@@ -82,7 +115,8 @@ def test_tool_is_deterministic_and_the_sets_are_up_to_date(tmp_path, capsys):
         names = sorted(p.name for p in folder.iterdir())
         assert names == sorted(p.name for p in made.iterdir())
         for name in names:
-            assert (folder / name).read_bytes() == (made / name).read_bytes(), f"{folder.name}/{name} differs"
+            if (folder / name).read_bytes() != (made / name).read_bytes():
+                _assert_same_part(folder / name, made / name)
         assert sum(p.stat().st_size for p in folder.iterdir()) < 400_000, "keep a set small enough to commit"
     assert tool.main(["--set", "dev", "--seed", "5", "--count", "1", "--out", str(tmp_path / "other")]) == 0
     other = json.loads((tmp_path / "other" / "dev" / parts.MANIFEST).read_text())["parts"]

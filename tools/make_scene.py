@@ -1,6 +1,10 @@
 """Author the task stage ``scenes/task.usda``: table, camera, light, Baxter reference, object placement.
 
     python tools/make_scene.py [--out scenes/task.usda] [--object cylinder]
+                               [--camera-eye X,Y,Z] [--camera-target X,Y,Z] [--camera-vfov DEG]
+
+The camera arguments author another fixed view (a policy is evaluated only under the view it was
+trained on; ``policy.pt`` records it).
 
 The robot is *referenced*, not converted: ``/World/Robot`` carries the URI of Baxter's URDF in the
 example-robot-data package (``wgps:robot:urdf``) and its base pose; wgps cuts the right arm out of
@@ -25,9 +29,13 @@ BAXTER_BASE_Z = 0.93
 OBJECT_XY = (0.70, -0.30)
 # Arm configuration (right_s0..right_w2 [rad]) with the gripper ~25 cm above the object, pointing down.
 INITIAL_Q = (0.93, -0.80, -0.31, 1.56, 0.28, 0.86, -0.27)
-CAMERA_EYE = (1.40, -0.30, 1.25)
-CAMERA_TARGET = (0.70, -0.30, 0.90)
-CAMERA_VFOV_DEG = 40.0
+# Camera: 45 deg down at the object's placement from 0.7 m, a 26 deg field of view. The gripper's start
+# (25 cm up) is above the image, but the object covers twice the pixels of the earlier far view
+# (scenes/task_far_camera.usda: eye (1.4, -0.3, 1.25), target (0.7, -0.3, 0.9), 40 deg), and the vision
+# net finds a part's grasp centre to 0.5-1.3 cm instead of 0.9-3.0 cm.
+CAMERA_EYE = (1.195, -0.30, 1.275)
+CAMERA_TARGET = (0.70, -0.30, 0.78)
+CAMERA_VFOV_DEG = 26.2
 
 
 def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> Gf.Matrix4d:
@@ -53,7 +61,9 @@ def add_material(stage, path: str, friction: float) -> UsdShade.Material:
     return mat
 
 
-def make_stage(out: Path, object_name: str) -> None:
+def make_stage(
+    out: Path, object_name: str, eye=CAMERA_EYE, target=CAMERA_TARGET, vfov_deg: float = CAMERA_VFOV_DEG
+) -> None:
     out.unlink(missing_ok=True)
     stage = Usd.Stage.CreateNew(str(out))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
@@ -85,9 +95,9 @@ def make_stage(out: Path, object_name: str) -> None:
     vertical_aperture = 20.955
     cam.CreateVerticalApertureAttr(vertical_aperture)
     cam.CreateHorizontalApertureAttr(vertical_aperture)
-    cam.CreateFocalLengthAttr(vertical_aperture / (2.0 * math.tan(math.radians(CAMERA_VFOV_DEG) / 2.0)))
+    cam.CreateFocalLengthAttr(vertical_aperture / (2.0 * math.tan(math.radians(vfov_deg) / 2.0)))
     cam.CreateClippingRangeAttr(Gf.Vec2f(0.05, 10.0))
-    cam.AddTransformOp().Set(look_at(CAMERA_EYE, CAMERA_TARGET))
+    cam.AddTransformOp().Set(look_at(eye, target))
     cam.GetPrim().CreateAttribute("wgps:resolution", Sdf.ValueTypeNames.Int2).Set(Gf.Vec2i(150, 150))
 
     light = UsdLux.DistantLight.Define(stage, "/World/Light")
@@ -114,12 +124,22 @@ def make_stage(out: Path, object_name: str) -> None:
     stage.GetRootLayer().Save()
 
 
+def _point(text: str) -> tuple[float, float, float]:
+    values = tuple(float(v) for v in text.split(","))
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"{text!r}: needs three finite numbers x,y,z [m]")
+    return values
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=ROOT / "scenes" / "task.usda")
     parser.add_argument("--object", default="cylinder", help="object file in scenes/objects (without .usda)")
+    parser.add_argument("--camera-eye", type=_point, default=CAMERA_EYE, help="camera position x,y,z [m]")
+    parser.add_argument("--camera-target", type=_point, default=CAMERA_TARGET, help="point it looks at x,y,z [m]")
+    parser.add_argument("--camera-vfov", type=float, default=CAMERA_VFOV_DEG, help="vertical field of view [deg]")
     args = parser.parse_args()
-    make_stage(args.out, args.object)
+    make_stage(args.out, args.object, args.camera_eye, args.camera_target, args.camera_vfov)
     print(f"wrote {args.out}")
 
 

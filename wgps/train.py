@@ -270,6 +270,8 @@ def run_training(
 def _train(cfg, cfg_dict, out, folder, checkpoint, code, pool, name, config_path, stop_after) -> dict | None:
     from tqdm import tqdm
 
+    from wgps.scene.stage import load_task
+
     algo, setup_seconds = make_algorithm(cfg, pool=pool)
     rows, start = [], 0
     if checkpoint is not None:
@@ -303,7 +305,8 @@ def _train(cfg, cfg_dict, out, folder, checkpoint, code, pool, name, config_path
     }
     t0 = time.perf_counter()
     if a.mode == "mdgps":
-        save_policy(out / "policy.pt", algo.policy, cfg_dict, code)
+        camera = load_task(cfg.scene).camera
+        save_policy(out / "policy.pt", algo.policy, cfg_dict, code, camera.view() if camera else None)
         final = algo.evaluate(recording_dir=out / "recordings")
         phases = ("t_sample", "t_grasp", "t_dynamics", "t_policy_fit", "t_trajopt", "t_sstep")
         result |= {

@@ -49,7 +49,7 @@ from wgps.evaluate.baselines import PLANNER, BlankedImage, OpenLoopPlanner
 from wgps.evaluate.cache import BLANKED, CellCache, ObjectTrials, file_digest
 from wgps.evaluate.reports import write_diagnostics, write_robustness, write_success_table
 from wgps.files import writable_folder
-from wgps.policy.policy import load_policy, policy_file
+from wgps.policy.policy import camera_mismatch, load_policy, policy_file
 from wgps.workers import Pool, default_workers
 
 
@@ -173,9 +173,18 @@ def main(argv: list[str] | None = None) -> int:
     from wgps.grasp.planner import GraspError
     from wgps.recording import recording_path
     from wgps.scene.parts import check_objects
+    from wgps.scene.stage import load_task
     from wgps.world import random_conditions
 
     check_objects(objects, base_cfg.scene)
+    view = load_task(base_cfg.scene).camera.view()
+    for (_, pol, _), run in zip(policies, args.policy):
+        why = camera_mismatch(pol.camera, view)
+        if why:
+            raise WgpsError(
+                f"--policy {run}: {why} ({base_cfg.scene.stage}); evaluate it on a stage with its camera "
+                f"(--scene.stage) or train it again"
+            )
 
     used: set[str] = set()
     labels = {obj: output_stem(obj, used) for obj in objects}

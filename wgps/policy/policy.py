@@ -38,6 +38,8 @@ class GaussianPolicy(Controller):
         self.var = np.ones(7) if var is None else np.asarray(var, dtype=np.float64)
         self.normalised = False
         """Whether the observation normalisation is fixed (by the first S-step)."""
+        self.camera: dict | None = None
+        """The camera view it was trained on (``policy.pt``'s); None: not recorded."""
 
     # -- acting -----------------------------------------------------------------------------
 
@@ -136,11 +138,28 @@ def policy_file(path: Path) -> Path:
     return path / "policy.pt" if path.is_dir() else path
 
 
-def save_policy(path: Path, policy: GaussianPolicy, config: dict, code: str) -> None:
-    """Write ``policy.pt`` atomically: the policy's state, the run's config snapshot (``to_dict``) and code version."""
+def save_policy(path: Path, policy: GaussianPolicy, config: dict, code: str, camera: dict | None = None) -> None:
+    """Write ``policy.pt`` atomically: the policy's state, the run's config snapshot (``to_dict``), code
+    version and the stage camera's view it was trained on (:meth:`~wgps.scene.stage.CameraSpec.view`)."""
     buf = io.BytesIO()
-    torch.save({"policy": policy.state_dict(), "config": config, "code": code}, buf)
+    torch.save({"policy": policy.state_dict(), "config": config, "code": code, "camera": camera}, buf)
     atomic_write(Path(path), buf.getvalue())
+
+
+def camera_mismatch(trained: dict | None, stage_view: dict) -> str | None:
+    """Why a policy trained under camera view ``trained`` cannot run under ``stage_view``; None if it can
+    (the same view within 1 mm and 0.01 deg, or a policy file from before views were recorded)."""
+    if trained is None:
+        return None
+    pose = np.asarray(trained["camera_to_world"]) - np.asarray(stage_view["camera_to_world"])
+    fov = abs(trained["vertical_fov_deg"] - stage_view["vertical_fov_deg"])
+    if np.abs(pose).max() <= 1e-3 and fov <= 1e-2:
+        return None
+    eye_t, eye_s = (np.asarray(v["camera_to_world"])[:3, 3].round(3).tolist() for v in (trained, stage_view))
+    return (
+        f"trained with the camera at {eye_t} (vertical field of view {trained['vertical_fov_deg']:.1f} deg), "
+        f"the stage's is at {eye_s} ({stage_view['vertical_fov_deg']:.1f} deg)"
+    )
 
 
 def load_policy(path: Path) -> tuple[GaussianPolicy, WorldConfig]:
@@ -155,6 +174,7 @@ def load_policy(path: Path) -> tuple[GaussianPolicy, WorldConfig]:
         cfg = from_snapshot(WorldConfig, saved["config"])
         policy = GaussianPolicy(PolicyNet(cfg.camera.height))
         policy.load_state_dict(saved["policy"])
+        policy.camera = saved.get("camera")
     except ConfigError:
         raise
     except Exception as exc:  # noqa: BLE001 -- whatever makes the file unreadable is the user's to see

@@ -244,8 +244,11 @@ def pretrained_vision(cfg: WorldConfig, progress: bool = True):
 
     v = cfg.vision
     root = resolve_path(v.dir) if not Path(v.dir).is_absolute() else Path(v.dir)
+    # The stage file's bytes, not only its path: an edited camera, table or light makes other images.
+    stage_bytes = resolve_path(cfg.scene.stage).read_bytes()
     scene = {k: to_dict(getattr(cfg, k)) for k in ("sim", "gripper", "camera")} | {
         "stage": cfg.scene.stage,
+        "stage_sha1": hashlib.sha1(stage_bytes).hexdigest(),
         "seed": cfg.seed,
     }
     scene["sim"].pop("graph_capture")  # how the substeps are launched changes no number

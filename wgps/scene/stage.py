@@ -40,6 +40,14 @@ class CameraSpec:
     height: int | None
     prim_path: str
 
+    def view(self) -> dict:
+        """What makes the images: the [4, 4] camera-to-world pose (translation in the last column) and the
+        vertical field of view [deg]; a policy records it (``policy.pt``) and runs only under the same."""
+        return {
+            "camera_to_world": np.round(self.camera_to_world, 6).tolist(),
+            "vertical_fov_deg": round(math.degrees(self.vertical_fov), 4),
+        }
+
 
 @dataclass
 class TaskScene:
