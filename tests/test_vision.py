@@ -7,7 +7,14 @@ import pytest
 
 from wgps.config import WorldConfig, load_config
 from wgps.errors import WgpsError
-from wgps.policy.vision import bf16_native, check_objects, generate_dataset, load_dataset, train_vision
+from wgps.policy.vision import (
+    bf16_native,
+    check_objects,
+    dataset_dir,
+    generate_dataset,
+    load_dataset,
+    train_vision,
+)
 
 
 def _squares(n: int, size: int = 40, seed: int = 0):
@@ -78,6 +85,20 @@ def test_random_colours_are_a_share_of_any_colour():
     assert given.min() >= 0.0 and given.max() <= 1.0 and given.max(axis=1).min() >= 0.25  # brightness >= 0.25
     assert (np.ptp(given, axis=1) < 0.05).mean() > 0.02  # greys too, not only saturated hues
     assert np.isnan(random_colours(10, 0.0, np.random.default_rng(0))).all()
+
+
+def test_the_dataset_is_named_by_the_stage_file_not_only_its_path(tmp_path):
+    from wgps.config import PROJECT_ROOT
+
+    objects = f"@{PROJECT_ROOT}/scenes/objects/"
+    text = (PROJECT_ROOT / "scenes" / "task.usda").read_text().replace("@./objects/", objects)
+    stage = tmp_path / "task.usda"
+    stage.write_text(text)
+    cfg = load_config(WorldConfig, None, [f"scene.stage={stage}", f"vision.dir={tmp_path}"])
+    before = dataset_dir(cfg)
+    assert before == dataset_dir(cfg) and before.parent == tmp_path
+    stage.write_text(text.replace("float focalLength = ", "float focalLength = 1"))  # another camera, same path
+    assert dataset_dir(cfg) != before
 
 
 def test_missing_dataset_is_named(tmp_path):

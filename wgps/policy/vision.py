@@ -231,16 +231,9 @@ def _key(*parts) -> str:
     return hashlib.sha1(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:10]
 
 
-def pretrained_vision(cfg: WorldConfig, progress: bool = True):
-    """The pre-trained :class:`VisionNet` for ``cfg.vision``, made (dataset, then training) only once.
-
-    Both are kept under ``cfg.vision.dir``, named by a hash of the settings that make them, so
-    every training set of a study reuses them. Returns (net, metrics, seconds spent now).
-    """
-    import torch
-
+def dataset_dir(cfg: WorldConfig) -> Path:
+    """``<vision.dir>/dataset_<hash>``: the hash of every setting that makes the dataset's images and labels."""
     from wgps.config import resolve_path, to_dict
-    from wgps.policy.networks import VisionNet
 
     v = cfg.vision
     root = resolve_path(v.dir) if not Path(v.dir).is_absolute() else Path(v.dir)
@@ -255,7 +248,21 @@ def pretrained_vision(cfg: WorldConfig, progress: bool = True):
     dataset = (v.images, scene, ARM_SPREAD.tolist(), PLACE_SPREAD, v.objects, REACH_FRACTION, REACH_NOISE)
     if v.random_colours > 0:  # the datasets made before random colours keep their names
         dataset += (("random_colours", v.random_colours),)
-    data_dir = root / f"dataset_{_key(*dataset)}"
+    return root / f"dataset_{_key(*dataset)}"
+
+
+def pretrained_vision(cfg: WorldConfig, progress: bool = True):
+    """The pre-trained :class:`VisionNet` for ``cfg.vision``, made (dataset, then training) only once.
+
+    Both are kept under ``cfg.vision.dir``, named by a hash of the settings that make them, so
+    every training set of a study reuses them. Returns (net, metrics, seconds spent now).
+    """
+    import torch
+
+    from wgps.policy.networks import VisionNet
+
+    v = cfg.vision
+    data_dir = dataset_dir(cfg)
     conv1 = Path(v.conv1_init) if v.conv1_init else None
     bf16 = v.precision == "bf16" or (v.precision == "auto" and bf16_native())
     net_path = data_dir / f"vision_{_key(v.epochs, v.batch_size, v.lr, str(conv1), 'cosine', bf16)}.pt"
