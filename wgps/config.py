@@ -336,8 +336,9 @@ class VisionConfig:
     """Images per Adam step."""
     lr: Annotated[float, Range(gt=0)] = 2e-3
     """Adam's initial learning rate (decayed to 0 on a cosine over the epochs)."""
-    precision: Literal["auto", "bf16", "fp32"] = "auto"
-    """Number format of the conv layers while training: "auto" is bf16 where the CPU has it natively."""
+    precision: Literal["auto", "bf16", "fp32"] = "fp32"
+    """Number format of the conv layers while training; "auto" is bf16 where the CPU has it natively (2-4x
+    faster there, but its net placed the grasp centres up to 1.2 cm worse: fp32 by default)."""
     conv1_init: str = ""
     """File with first-layer weights [32, 3, 7, 7] (e.g. cut from an ImageNet net); empty: random."""
     dir: str = "runs/vision"
