@@ -32,7 +32,8 @@ INITIAL_Q = (0.93, -0.80, -0.31, 1.56, 0.28, 0.86, -0.27)
 # Camera: 45 deg down at the object's placement from 0.7 m, a 26 deg field of view. The gripper's start
 # (25 cm up) is above the image, but the object covers twice the pixels of the earlier far view
 # (scenes/task_far_camera.usda: eye (1.4, -0.3, 1.25), target (0.7, -0.3, 0.9), 40 deg), and the vision
-# net finds a part's grasp centre to 0.5-1.3 cm instead of 0.9-3.0 cm.
+# net finds the grasp centre of the nut, the duck and the mechanical part to 0.60, 0.62 and 1.25 cm instead of
+# 1.04, 1.21 and 1.85 cm (the primitives: 0.5-0.75 cm under both views).
 CAMERA_EYE = (1.195, -0.30, 1.275)
 CAMERA_TARGET = (0.70, -0.30, 0.78)
 CAMERA_VFOV_DEG = 26.2
