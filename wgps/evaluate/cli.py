@@ -177,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     from wgps.world import random_conditions
 
     check_objects(objects, base_cfg.scene)
-    view = load_task(base_cfg.scene).camera.view()
+    view = load_task(base_cfg.scene).camera.view() if policies else None  # the planner sees no image
     for (_, pol, _), run in zip(policies, args.policy):
         why = camera_mismatch(pol.camera, view)
         if why:
