@@ -34,6 +34,33 @@ def test_featherstone_grasp_routine_still_holds():
     assert (out.slip < 0.04).all()
 
 
+@pytest.mark.slow
+def test_descent_levels_and_lowers_the_jaw_onto_a_flat_part():
+    """A washer (6.6 mm) with the jaw left 1.2 cm too high, 1 cm off in xy and tilted 8 degrees, as a
+    policy's episode ends: the routine closing where the jaw is misses it; grasp.descend holds it."""
+    from wgps.ik import solve_tool_ik
+
+    washer = "scenes/parts/test/test_washer_0.usda"
+    outcomes = {}
+    for descend in (False, True):
+        world = make_world(
+            2,
+            f"scene.object={washer}",
+            "scene.conditions=[[0.0, 0.0, 0.0], [0.03, -0.03, 0.7]]",
+            f"grasp.descend={str(descend).lower()}",
+        )
+        world.reset()
+        poses = np.stack([g.tool_pose for g in world.grasps])
+        c, s = np.cos(np.radians(8.0)), np.sin(np.radians(8.0))
+        tilt = np.array([[1.0, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1.0]])  # about the tool's x
+        poses = poses @ tilt
+        poses[:, :3, 3] += [0.007, 0.007, 0.012]
+        world.set_arm(solve_tool_ik(world, poses))
+        outcomes[descend] = world.grasp()
+    assert not outcomes[False].success.any(), outcomes[False].reason
+    assert outcomes[True].success.all(), f"{outcomes[True].reason}, lift {outcomes[True].lift}"
+
+
 def test_mujoco_routine_maps_the_newton_state():
     """Newton -> MuJoCo puts every body where Newton has it; MuJoCo -> Newton gives the state back."""
     from wgps.grasp.mujoco_routine import MujocoGraspRoutine

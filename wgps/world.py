@@ -117,6 +117,12 @@ def random_conditions(n: int, spread: float, rng: np.random.Generator) -> np.nda
     return c
 
 
+def _cosine_blend(ramp_steps: int, total_steps: int) -> np.ndarray:
+    """[total_steps, 1, 1] blend weights rising from 0 to 1 over ``ramp_steps`` (a cosine), then held at 1."""
+    s = np.minimum(1.0, np.arange(1, total_steps + 1) / ramp_steps)
+    return (0.5 - 0.5 * np.cos(np.pi * s))[:, None, None]
+
+
 class World:
     """W worlds of the grasping task, stepped together in one Newton model.
 
@@ -642,25 +648,42 @@ class World:
         reach = self.hand_poses()[:, :3, 3] - np.stack([t.tool_pose[:3, 3] for t in self.true_grasps])
         pushed = np.linalg.norm((self.object_poses()[:, :3] - self._object_start)[:, :2], axis=1)
         q_now, _ = self.joint_state()
-        # [K, W, 7] arm targets: held while closing, then a cosine blend back to the initial configuration.
-        s = np.minimum(1.0, np.arange(1, cfg.return_steps + cfg.hold_steps + 1) / cfg.return_steps)
-        blend = (0.5 - 0.5 * np.cos(np.pi * s))[:, None, None]
+        # [K, W, 7] arm targets: (a descent,) held while closing, then a cosine blend back to the initial
+        # configuration.
+        descending = np.empty((0, *q_now.shape))
+        if cfg.descend:
+            q_low = self._descended(q_now)
+            descending = q_now + _cosine_blend(cfg.descend_steps, cfg.descend_steps) * (q_low - q_now)
+            q_now = q_low
         closing = np.broadcast_to(q_now, (cfg.close_steps, *q_now.shape))
-        returning = q_now + blend * (self.initial_q - q_now)
+        back = _cosine_blend(cfg.return_steps, cfg.return_steps + cfg.hold_steps)
+        returning = q_now + back * (self.initial_q - q_now)
         g = self.cfg.gripper
         if cfg.solver == "mujoco":
             if self._mujoco is None:
                 from wgps.grasp.mujoco_routine import MujocoGraspRoutine
 
                 self._mujoco = MujocoGraspRoutine(self, cfg.mujoco_substeps, cfg.mujoco_timeconst)
-            self._mujoco.set_gains(cfg.arm_kp, cfg.arm_kd, g.finger_kd, g.grip_force)
-            self._mujoco.load(self)
+            routine = self._mujoco
+
+            def grip(force: float) -> None:  # [N] per finger, > 0 closes
+                routine.set_gains(cfg.arm_kp, cfg.arm_kd, g.finger_kd, force)
+
+            grip(g.grip_force)
+            routine.load(self)
             run = self._grasp_on_mujoco
         else:
             self._set_gains(cfg.arm_kp, cfg.arm_kd, 0.0, g.finger_kd)
             self.model.shape_material_kf.fill_(self.cfg.sim.contact_kf)
-            self._finger_f = -g.grip_force
+
+            def grip(force: float) -> None:
+                self._finger_f = -force
+
             run = self._grasp_on_featherstone
+        if len(descending):
+            grip(-g.grip_force)  # held open on the way down: closing early would pinch the part's top edge
+            run(descending)
+        grip(g.grip_force)
         held_0 = run(closing)
         self._check_finite(self.state_0.joint_q.numpy()[None], "joint positions")
         run(returning)
@@ -693,6 +716,28 @@ class World:
             closed_offset=closed_offset,
             reason=reason.astype(object),
         )
+
+    def _descended(self, q_arm: np.ndarray) -> np.ndarray:
+        """[W, 7] arm configurations with each tool frame at ``q_arm: [W, 7]`` levelled (approach straight down,
+        the closing direction's yaw kept) and lowered along the world's z to its (believed) grasping posture's
+        height if it is above it; where the IK cannot reach that, ``q_arm``."""
+        from wgps.ik import tool_ik
+
+        tools = self.hand_poses()
+        # The jaw levelled: a tilt of 10 deg puts one fingertip 5 mm above the other across a 6 cm part,
+        # more than a washer is tall. The closing direction keeps its yaw.
+        closing = tools[:, :3, 1].copy()
+        closing[:, 2] = 0.0
+        closing /= np.linalg.norm(closing, axis=1, keepdims=True)
+        approach = np.broadcast_to([0.0, 0.0, -1.0], closing.shape)
+        tools[:, :3, 0] = np.cross(closing, approach)
+        tools[:, :3, 1] = closing
+        tools[:, :3, 2] = approach
+        # Never raised: a jaw that ended below the grasp centre holds a tall part lower, and lifting it
+        # while levelling can swing a finger into the part.
+        tools[:, 2, 3] = np.minimum(tools[:, 2, 3], [g.tool_pose[2, 3] for g in self.grasps])
+        q_low, reached = tool_ik(self, tools, q_init=q_arm)
+        return np.where(reached[:, None], q_low, q_arm)  # a pose out of reach closes where it is
 
     def _grasp_on_featherstone(self, arm_targets: np.ndarray) -> np.ndarray:
         """Step the grasp routine towards ``arm_targets: [K, W, 7]`` [rad] on the episode's solver;
