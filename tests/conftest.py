@@ -12,12 +12,41 @@ use it pass to their own subprocesses). In-process, Warp is silenced directly be
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import warp as wp
 
 wp.config.quiet = True
 wp.config.log_level = wp.LOG_WARNING
+
+
+def _number(v):
+    if isinstance(v, bool):
+        return None
+    if isinstance(v, int | float):
+        return float(v)
+    if isinstance(v, str):
+        try:
+            return float(v)
+        except ValueError:
+            return None
+    return None
+
+
+def numbers_hold(got, expected, rtol: float) -> bool:
+    """Every value in ``expected`` is in ``got``: numbers (also as CSV strings) within ``rtol`` relative,
+    anything else equal (new keys in ``got`` are allowed)."""
+    if isinstance(expected, dict):
+        return isinstance(got, dict) and all(k in got and numbers_hold(got[k], v, rtol) for k, v in expected.items())
+    if isinstance(expected, list):
+        same_length = isinstance(got, list) and len(got) == len(expected)
+        return same_length and all(numbers_hold(g, e, rtol) for g, e in zip(got, expected))
+    a, b = _number(got), _number(expected)
+    if a is not None and b is not None and not (isinstance(expected, int) and isinstance(got, int)):
+        return a == b or (math.isfinite(a) and math.isfinite(b) and math.isclose(a, b, rel_tol=rtol, abs_tol=1e-12))
+    return got == expected
 
 
 def make_world(num_worlds: int = 1, *overrides: str):

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import platform
 import subprocess
 import sys
@@ -25,6 +24,7 @@ import warnings
 from pathlib import Path
 
 import pytest
+from conftest import numbers_hold
 
 ROOT = Path(__file__).resolve().parent.parent
 FIXTURE = ROOT / "tests" / "fixtures" / "behaviour.json"
@@ -42,6 +42,10 @@ SHORT = [
     "2",
     "--grasp.hold_steps",
     "1",
+    # the records predate the descent (grasp.descend), which changes the grasp outcomes and so the step
+    # multiplier; test_grasp holds the descent to its own test
+    "--grasp.descend",
+    "false",
 ]
 RUNS = {
     "trajopt_analytic": ["--config", "configs/trajopt_cylinder.toml", "--algorithm.iterations", "2", *SHORT],
@@ -112,33 +116,6 @@ def cpu_class() -> str:
     return f"{platform.machine()}-{vector}"
 
 
-def _number(v):
-    if isinstance(v, bool):
-        return None
-    if isinstance(v, int | float):
-        return float(v)
-    if isinstance(v, str):
-        try:
-            return float(v)
-        except ValueError:
-            return None
-    return None
-
-
-def _holds(got, expected, rtol: float) -> bool:
-    """Every value in ``expected`` is in ``got``: numbers (also as CSV strings) within ``rtol`` relative,
-    anything else equal (new keys in ``got`` are allowed)."""
-    if isinstance(expected, dict):
-        return isinstance(got, dict) and all(k in got and _holds(got[k], v, rtol) for k, v in expected.items())
-    if isinstance(expected, list):
-        same_length = isinstance(got, list) and len(got) == len(expected)
-        return same_length and all(_holds(g, e, rtol) for g, e in zip(got, expected))
-    a, b = _number(got), _number(expected)
-    if a is not None and b is not None and not (isinstance(expected, int) and isinstance(got, int)):
-        return a == b or (math.isfinite(a) and math.isfinite(b) and math.isclose(a, b, rel_tol=rtol, abs_tol=1e-12))
-    return got == expected
-
-
 def run_and_summarise(name: str, tmp: Path) -> dict:
     out = tmp / name
     args = RUNS[name] + ["--out", str(out), "--workers", "1"]
@@ -177,14 +154,14 @@ def test_behaviour_is_unchanged(name, tmp_path):
             stacklevel=1,
         )
     got = run_and_summarise(name, tmp_path)
-    if name.startswith("mdgps") and not _holds(got["metrics"], expected["metrics"], rtol):
+    if name.startswith("mdgps") and not numbers_hold(got["metrics"], expected["metrics"], rtol):
         # Seen once in nine runs, in the old code and the new alike: an MDGPS metric off in its ninth
         # digit (torch's two-thread CPU kernels). A changed behaviour fails twice; a rare flake does not.
         warnings.warn(f"{name}: metrics differed from the fixture once; measuring again", stacklevel=1)
         got = run_and_summarise(name, tmp_path / "again")
-    assert _holds(got["metrics"], expected["metrics"], rtol), (got["metrics"], expected["metrics"])
-    assert _holds(got["result"], expected["result"], rtol), (got["result"], expected["result"])
-    assert _holds(got.get("policy_norms"), expected.get("policy_norms"), rtol)
+    assert numbers_hold(got["metrics"], expected["metrics"], rtol), (got["metrics"], expected["metrics"])
+    assert numbers_hold(got["result"], expected["result"], rtol), (got["result"], expected["result"])
+    assert numbers_hold(got.get("policy_norms"), expected.get("policy_norms"), rtol)
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from conftest import numbers_hold
 from pxr import Usd, UsdGeom, UsdPhysics
 
 from wgps.config import PROJECT_ROOT, SceneConfig
@@ -73,27 +74,12 @@ def test_sets_are_listed_and_complete():
         parts.part_set("parts-primitives:nut")
 
 
-def _numbers_close(a, b, path: Path) -> None:
-    """The same JSON structure, numbers equal to 1e-4 relative."""
-    if isinstance(a, dict):
-        assert sorted(a) == sorted(b), path
-        for k in a:
-            _numbers_close(a[k], b[k], path)
-    elif isinstance(a, list):
-        assert len(a) == len(b), path
-        for x, y in zip(a, b):
-            _numbers_close(x, y, path)
-    elif isinstance(a, float):
-        assert np.isclose(a, b, rtol=1e-4, atol=1e-9), f"{path}: {a} != {b}"
-    else:
-        assert a == b, f"{path}: {a!r} != {b!r}"
-
-
 def _assert_same_part(kept: Path, made: Path) -> None:
     """Another CPU (AVX2 against AVX-512) can order a boolean's triangles differently and round the last
     digit otherwise: the parts must still be the same solids, with the same recorded properties."""
     if kept.suffix == ".json":
-        _numbers_close(json.loads(kept.read_text()), json.loads(made.read_text()), kept)
+        a, b = json.loads(kept.read_text()), json.loads(made.read_text())
+        assert a.keys() == b.keys() and numbers_hold(b, a, 1e-4), f"{kept} differs"
     elif kept.suffix == ".stl":
         a, b = trimesh.load_mesh(kept), trimesh.load_mesh(made)
         assert np.allclose(a.bounds, b.bounds, atol=1e-6), f"{kept} differs"

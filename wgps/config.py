@@ -160,7 +160,7 @@ class GraspConfig:
     """Physics substeps per control step of the grasp routine on MuJoCo (Featherstone's: sim.grasp_substeps)."""
     mujoco_timeconst: Annotated[float, Range(gt=0)] = 0.01
     """MuJoCo's contact time constant [s] (solref, critically damped); at least two substeps."""
-    descend: bool = False
+    descend: bool = True
     """Before closing, where the jaw ended above the grasping posture's height, level it (approach straight
     down) and lower it to that height, keeping the xy and yaw the episode ended with: the height comes from
     the table and the primitive, which a wrong object pose (in the table plane) does not change; the

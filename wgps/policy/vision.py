@@ -236,7 +236,7 @@ def dataset_dir(cfg: WorldConfig) -> Path:
     from wgps.config import resolve_path, to_dict
 
     v = cfg.vision
-    root = resolve_path(v.dir) if not Path(v.dir).is_absolute() else Path(v.dir)
+    root = resolve_path(v.dir)
     # The stage file's bytes, not only its path: an edited camera, table or light makes other images.
     stage_bytes = resolve_path(cfg.scene.stage).read_bytes()
     scene = {k: to_dict(getattr(cfg, k)) for k in ("sim", "gripper", "camera")} | {
