@@ -297,3 +297,25 @@ def test_cells_on_two_ray_workers_are_the_cells_of_one(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     for name in ("trials.csv", "success.csv", "robustness.csv"):
         assert (one / name).read_text() == (two / name).read_text(), name
+
+
+@pytest.mark.slow
+def test_reach_profile_tool_fits_the_final_height(tmp_path):
+    """tools/reach_profile.py runs the committed policy on two objects of different grasp heights and
+    writes one row per object and the fitted line."""
+    import csv
+
+    r = subprocess.run(
+        [sys.executable, "tools/reach_profile.py", "--policy", "results/policies/primitives.pt"]
+        + ["--objects", "nut,cylinder", "--trials", "1", "--out", str(tmp_path)],
+        cwd=PROJECT_ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = list(csv.DictReader(open(tmp_path / "reach_profile.csv")))
+    assert [row["object"] for row in rows] == ["nut", "cylinder"]
+    heights = [float(row["grasp_height_cm"]) for row in rows]
+    assert heights[0] < heights[1]  # the nut's grasp is the lowest the fingertips reach, the cylinder's its middle
+    assert all(np.isfinite(float(v)) for row in rows for v in list(row.values())[1:])
+    assert "final height = " in (tmp_path / "reach_profile.md").read_text()
