@@ -37,12 +37,13 @@ def test_featherstone_grasp_routine_still_holds():
 @pytest.mark.slow
 def test_descent_levels_and_lowers_the_jaw_onto_a_flat_part():
     """A washer (6.6 mm) with the jaw left 1.2 cm too high, 1 cm off in xy and tilted 8 degrees, as a
-    policy's episode ends: the routine closing where the jaw is misses it; grasp.descend holds it."""
+    policy's episode ends: the routine closing where the jaw is misses it; grasp.descend holds it. From
+    5 cm above (more than grasp.descend_max) the episode did not reach the part and the descent is not made."""
     from wgps.ik import solve_tool_ik
 
     washer = "scenes/parts/test/test_washer_0.usda"
     outcomes = {}
-    for descend in (False, True):
+    for descend, height in ((False, 0.012), (True, 0.012), (True, 0.05)):
         world = make_world(
             2,
             f"scene.object={washer}",
@@ -54,11 +55,13 @@ def test_descent_levels_and_lowers_the_jaw_onto_a_flat_part():
         c, s = np.cos(np.radians(8.0)), np.sin(np.radians(8.0))
         tilt = np.array([[1.0, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1.0]])  # about the tool's x
         poses = poses @ tilt
-        poses[:, :3, 3] += [0.007, 0.007, 0.012]
+        poses[:, :3, 3] += [0.007, 0.007, height]
         world.set_arm(solve_tool_ik(world, poses))
-        outcomes[descend] = world.grasp()
-    assert not outcomes[False].success.any(), outcomes[False].reason
-    assert outcomes[True].success.all(), f"{outcomes[True].reason}, lift {outcomes[True].lift}"
+        outcomes[descend, height] = world.grasp()
+    assert not outcomes[False, 0.012].success.any(), outcomes[False, 0.012].reason
+    held = outcomes[True, 0.012]
+    assert held.success.all(), f"{held.reason}, lift {held.lift}"
+    assert not outcomes[True, 0.05].success.any(), outcomes[True, 0.05].reason
 
 
 def test_mujoco_routine_maps_the_newton_state():

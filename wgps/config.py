@@ -161,10 +161,14 @@ class GraspConfig:
     mujoco_timeconst: Annotated[float, Range(gt=0)] = 0.01
     """MuJoCo's contact time constant [s] (solref, critically damped); at least two substeps."""
     descend: bool = True
-    """Before closing, where the jaw ended above the grasping posture's height, level it (approach straight
-    down) and lower it to that height, keeping the xy and yaw the episode ended with: the height comes from
-    the table and the primitive, which a wrong object pose (in the table plane) does not change; the
-    controller is left to find the object in the plane."""
+    """Before closing, where the jaw ended above the grasping posture's height (by at most descend_max),
+    level it (approach straight down) and lower it to that height, keeping the xy and yaw the episode ended
+    with: the height comes from the table and the primitive, which a wrong object pose (in the table plane)
+    does not change; the controller is left to find the object in the plane."""
+    descend_max: Annotated[float, Range(ge=0)] = 0.02
+    """Farthest the jaw may end above the grasping posture's height for the descent [m]: the policies stop
+    0.8-1.4 cm above a low grasp; from higher the episode did not reach the part (a policy left at its start
+    is 25 cm above), and the jaw closes where it is."""
     descend_steps: Annotated[int, Range(ge=1)] = 12
     """Control steps of that descent (a cosine blend of the arm's joint targets)."""
     close_steps: Annotated[int, Range(ge=1)] = 16

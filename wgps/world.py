@@ -720,12 +720,14 @@ class World:
     def _descended(self, q_arm: np.ndarray) -> np.ndarray:
         """[W, 7] arm configurations with each tool frame at ``q_arm: [W, 7]`` levelled (approach straight down,
         the closing direction's yaw kept) and lowered along the world's z to its (believed) grasping posture's
-        height, where it ended above that height; elsewhere, and where the IK cannot reach it, ``q_arm``."""
+        height, where it ended above that height by at most ``grasp.descend_max``; elsewhere, and where the
+        IK cannot reach it, ``q_arm``."""
         from wgps.ik import tool_ik
 
         tools = self.hand_poses()
         grasp_z = np.array([g.tool_pose[2, 3] for g in self.grasps])
-        high = tools[:, 2, 3] > grasp_z
+        above = tools[:, 2, 3] - grasp_z
+        high = (above > 0.0) & (above <= self.cfg.grasp.descend_max)
         # The jaw levelled: a tilt of 10 deg puts one fingertip 5 mm above the other across a 6 cm part,
         # more than a washer is tall. The closing direction keeps its yaw.
         closing = tools[:, :3, 1].copy()
@@ -739,7 +741,8 @@ class World:
         q_low, reached = tool_ik(self, tools, q_init=q_arm)
         # A jaw that ended at or below the grasp centre stays as it is: its fingertips are lower than
         # planned, and levelling it there swung a finger against a tall cylinder (2 of 20 trials lost).
-        # A pose out of reach closes where it is.
+        # One that ended far above did not reach the part: the routine finishes an approach, it does not
+        # make one. A pose out of reach closes where it is.
         return np.where((high & reached)[:, None], q_low, q_arm)
 
     def _grasp_on_featherstone(self, arm_targets: np.ndarray) -> np.ndarray:
