@@ -32,22 +32,21 @@ if str(REPO_ROOT) not in sys.path:  # run as a script from a checkout without in
 from wgps.errors import WgpsError  # noqa: E402
 
 STEPS = (30, 50, 70, 90, -1)
-#: The z components of the 3 gripper points' errors in the state (wgps.cost.EEF = x[14:23]).
-Z_OF_POINTS = [16, 19, 22]
 
 
 def profile(policy, cfg, obj: str, conditions: np.ndarray) -> dict:
     """One object's row: planned grasp height and the gripper points' z / xy offsets at STEPS [cm]."""
     from wgps.config import with_object
-    from wgps.evaluate.trials import run_trials
+    from wgps.cost import EEF
+    from wgps.sampling import sample
     from wgps.world import World
 
-    world = World(with_object(cfg, obj), num_worlds=len(conditions))
-    result = run_trials(world, policy, conditions, np.random.default_rng(0))
-    x = result.samples.x  # [W, T, dX]
-    W, T = x.shape[:2]
-    z = 100 * x[:, :, Z_OF_POINTS].mean(axis=-1)  # [W, T] cm
-    xy = 100 * np.linalg.norm(x[:, :, 14:23].reshape(W, T, 3, 3)[..., :2], axis=-1).mean(axis=-1)
+    W = len(conditions)
+    world = World(with_object(cfg, obj), num_worlds=W)
+    x = sample(world, policy, conditions, np.zeros(W, dtype=int), np.random.default_rng(0), noisy=False).x
+    e = x[..., EEF].reshape(W, x.shape[1], 3, 3)  # [W, T, point, xyz] gripper points minus their targets [m]
+    z = 100 * e[..., 2].mean(axis=-1)  # [W, T] cm
+    xy = 100 * np.linalg.norm(e[..., :2], axis=-1).mean(axis=-1)
     row = {"object": Path(obj).stem, "grasp_height_cm": 100 * np.mean([g.height for g in world.true_grasps])}
     for t in STEPS:
         label = "end" if t == -1 else f"t{t}"

@@ -17,12 +17,11 @@ def solve_tool_ik(world, tool_poses: np.ndarray, q_init: np.ndarray | None = Non
     Runs on ``world``'s robot-only copy of the arm (:meth:`~wgps.world.World.arm_model`), one IK problem per pose.
     Raises :class:`WgpsError` if a pose stays more than 5 mm / 3 degrees off.
     """
-    q, reached = tool_ik(world, tool_poses, q_init, iterations)
-    missed = np.flatnonzero(~reached)
+    q, errors = _solve(world, tool_poses, q_init, iterations)
+    missed = np.flatnonzero(~_within_tolerance(errors))
     if len(missed):
         i = missed[0]
-        mm = 1000 * _ik_error(world, q[i], tool_poses[i])[0]
-        raise WgpsError(f"grasping posture {i} is out of the arm's reach (IK error {mm:.1f} mm)")
+        raise WgpsError(f"grasping posture {i} is out of the arm's reach (IK error {1000 * errors[i, 0]:.1f} mm)")
     return q
 
 
@@ -30,6 +29,17 @@ def tool_ik(
     world, tool_poses: np.ndarray, q_init: np.ndarray | None = None, iterations: int = 60
 ) -> tuple[np.ndarray, np.ndarray]:
     """(arm configurations [N, 7], [N] whether each tool pose was reached within 5 mm / 3 degrees)."""
+    q, errors = _solve(world, tool_poses, q_init, iterations)
+    return q, _within_tolerance(errors)
+
+
+def _within_tolerance(errors: np.ndarray) -> np.ndarray:
+    """[N] bool for ``errors: [N, (m, deg)]``."""
+    return (errors[:, 0] <= 0.005) & (errors[:, 1] <= 3.0)
+
+
+def _solve(world, tool_poses: np.ndarray, q_init: np.ndarray | None, iterations: int) -> tuple[np.ndarray, np.ndarray]:
+    """(arm configurations [N, 7], [N, 2] position [m] and rotation [deg] error of each tool frame reached)."""
     n = len(tool_poses)
     model, hand = world.arm_model()
     dof = model.joint_coord_count
@@ -63,23 +73,16 @@ def tool_ik(
     sol = q.numpy()
 
     q_arm = sol[:, :7].astype(np.float64)
-    errors = np.array([_ik_error(world, q_arm[i], tool_poses[i]) for i in range(n)])  # [N, (m, deg)]
-    return q_arm, (errors[:, 0] <= 0.005) & (errors[:, 1] <= 3.0)
-
-
-def _ik_error(world, q_arm: np.ndarray, tool_pose: np.ndarray) -> tuple[float, float]:
-    """(position error [m], rotation error [deg]) of the tool frame at ``q_arm: [7]`` from ``tool_pose``."""
-    model, hand = world.arm_model()
-    q = np.zeros(model.joint_coord_count, dtype=np.float32)
-    q[:7] = q_arm
-    q[7:9] = world.gripper.stroke
     state = model.state()
-    model.joint_q.assign(q)
-    newton.eval_fk(model, model.joint_q, model.joint_qd, state)
-    x = state.body_q.numpy()[hand].astype(np.float64)
-    m = np.eye(4)
-    m[:3, :3] = matrix_from_quat(x[3:])
-    m[:3, 3] = x[:3]
-    reached = m @ world.tool_in_hand
-    cos = np.clip((np.trace(reached[:3, :3].T @ tool_pose[:3, :3]) - 1) / 2, -1, 1)
-    return float(np.linalg.norm(reached[:3, 3] - tool_pose[:3, 3])), float(np.degrees(np.arccos(cos)))
+    errors = np.zeros((n, 2))
+    for i in range(n):
+        model.joint_q.assign(sol[i])
+        newton.eval_fk(model, model.joint_q, model.joint_qd, state)
+        x = state.body_q.numpy()[hand].astype(np.float64)
+        m = np.eye(4)
+        m[:3, :3] = matrix_from_quat(x[3:])
+        m[:3, 3] = x[:3]
+        reached = m @ world.tool_in_hand
+        cos = np.clip((np.trace(reached[:3, :3].T @ tool_poses[i][:3, :3]) - 1) / 2, -1, 1)
+        errors[i] = np.linalg.norm(reached[:3, 3] - tool_poses[i][:3, 3]), np.degrees(np.arccos(cos))
+    return q_arm, errors

@@ -659,6 +659,8 @@ class World:
         back = _cosine_blend(cfg.return_steps, cfg.return_steps + cfg.hold_steps)
         returning = q_now + back * (self.initial_q - q_now)
         g = self.cfg.gripper
+        # Held open on the way down: closing during the descent left the jaw 5 mm high on a washer.
+        first_grip = -g.grip_force if len(descending) else g.grip_force
         if cfg.solver == "mujoco":
             if self._mujoco is None:
                 from wgps.grasp.mujoco_routine import MujocoGraspRoutine
@@ -669,7 +671,7 @@ class World:
             def grip(force: float) -> None:  # [N] per finger, > 0 closes
                 routine.set_gains(cfg.arm_kp, cfg.arm_kd, g.finger_kd, force)
 
-            grip(g.grip_force)
+            grip(first_grip)
             routine.load(self)
             run = self._grasp_on_mujoco
         else:
@@ -679,11 +681,11 @@ class World:
             def grip(force: float) -> None:
                 self._finger_f = -force
 
+            grip(first_grip)
             run = self._grasp_on_featherstone
         if len(descending):
-            grip(-g.grip_force)  # held open on the way down: closing early would pinch the part's top edge
             run(descending)
-        grip(g.grip_force)
+            grip(g.grip_force)
         held_0 = run(closing)
         self._check_finite(self.state_0.joint_q.numpy()[None], "joint positions")
         run(returning)
@@ -738,12 +740,16 @@ class World:
         tools[:, :3, 1] = closing
         tools[:, :3, 2] = approach
         tools[:, 2, 3] = grasp_z
-        q_low, reached = tool_ik(self, tools, q_init=q_arm)
         # A jaw that ended at or below the grasp centre stays as it is: its fingertips are lower than
         # planned, and levelling it there swung a finger against a tall cylinder (2 of 20 trials lost).
         # One that ended far above did not reach the part: the routine finishes an approach, it does not
-        # make one. A pose out of reach closes where it is.
-        return np.where((high & reached)[:, None], q_low, q_arm)
+        # make one. A pose out of reach closes where it is. (Each IK problem is solved on its own, so
+        # solving only these worlds' gives them the same configurations.)
+        q_low = q_arm.copy()
+        if high.any():
+            q_high, reached = tool_ik(self, tools[high], q_init=q_arm[high])
+            q_low[np.flatnonzero(high)[reached]] = q_high[reached]
+        return q_low
 
     def _grasp_on_featherstone(self, arm_targets: np.ndarray) -> np.ndarray:
         """Step the grasp routine towards ``arm_targets: [K, W, 7]`` [rad] on the episode's solver;
