@@ -318,6 +318,25 @@ def test_mdgps_with_believed_pose_errors_resumes_exactly(tmp_path):
 
 
 @pytest.mark.slow
+def test_sstep_replay_resumes_exactly_and_changes_the_policy(tmp_path):
+    """policy.replay_iterations = 2: the S-step also regresses on the previous iteration's samples, which
+    the checkpoint keeps. Three iterations (frozen, frozen, full) in one go equal one, then a resume;
+    from iteration 1 on the S-step learns from more than its own samples."""
+    args = tiny_mdgps(tmp_path / "vision")
+    for key, value in (("--algorithm.iterations", "3"), ("--algorithm.frozen_conv_iterations", "2")):
+        args[args.index(key) + 1] = value
+    keys = ("mean_cost", "final_eef_distance_m", "kl", "sstep_loss", "conv_trained")
+    full, _ = _resume_equals_uninterrupted(tmp_path, [*args, "--policy.replay_iterations", "2"], keys)
+    assert [r[-1] for r in _rows(full, keys)] == ["False", "False", "True"]
+    plain = tmp_path / "plain"
+    assert run("--out", str(plain), *args).returncode == 0
+    loss = [float(v) for (v,) in _rows(full, ("sstep_loss",))]
+    loss_plain = [float(v) for (v,) in _rows(plain, ("sstep_loss",))]
+    assert loss[0] == pytest.approx(loss_plain[0], rel=1e-6)  # nothing to replay yet
+    assert all(abs(a - b) > 1e-6 * abs(b) for a, b in zip(loss[1:], loss_plain[1:]))
+
+
+@pytest.mark.slow
 def test_two_ray_workers_give_the_numbers_of_one(tmp_path):
     """Two objects (a job each, so each of two Ray actors runs one) train to the same metrics and
     final controllers as the same run in this process: a job's noise comes from its own seed."""

@@ -8,7 +8,8 @@ One iteration (the skeleton is :class:`wgps.algorithm.Algorithm`):
 4. adapt the step size from predicted vs actual improvement of that fit (GPS's _stepadjust);
 5. C-step: KL-constrained LQR towards the policy's linearisation;
 6. S-step: precision-weighted regression of the policy onto the new controllers on the samples,
-   with the conv layers frozen during the first ``frozen_conv_iterations``.
+   with the conv layers frozen during the first ``frozen_conv_iterations``; with
+   ``policy.replay_iterations`` > 1 also onto the latest iterations' samples and their targets.
 
 Each training object has its own World (its own Newton model); see :class:`wgps.algorithm.Algorithm`
 for which conditions an iteration samples and how many samples each gets.
@@ -38,6 +39,23 @@ class MDGPSStats(IterationStats):
     t_sstep: float = 0.0
 
 
+@dataclass
+class SStepData:
+    """One iteration's S-step regression data, flattened over its samples' time steps (B = N T)."""
+
+    images: np.ndarray
+    """[B, H, W, 3] uint8 camera images."""
+    obs: np.ndarray
+    """[B, dO] what the policy observed."""
+    u_target: np.ndarray
+    """[B, 7] the controllers' mean actions on the true states [N m]."""
+    precision: np.ndarray
+    """[B, 7, 7] the controllers' inverse action covariances."""
+    features: torch.Tensor | None = None
+    """[B, 64] the images' feature points under the encoder of ``encoder_version``; None: not computed."""
+    encoder_version: int = -1
+
+
 class MDGPSAlgorithm(Algorithm):
     """The MDGPS outer loop over conditions = training objects x placements."""
 
@@ -59,6 +77,11 @@ class MDGPSAlgorithm(Algorithm):
             net.encoder.load_state_dict(vision_encoder_state)
         self.policy = GaussianPolicy(net)
         self._losses: list[float] = []
+        self._replay: list[SStepData] = []
+        """The latest iterations' S-step data (at most policy.replay_iterations - 1), oldest first."""
+        self._encoder_version = 0
+        """Counts the S-steps that trained the conv layers: feature points computed before are stale."""
+        self._feature_cache: tuple[np.ndarray, int, torch.Tensor] | None = None
 
     def _on_policy(self, itr: int | None) -> bool:
         return itr is None or (self.cfg.algorithm.sample_on == "policy" and itr > 0)
@@ -68,8 +91,18 @@ class MDGPSAlgorithm(Algorithm):
 
     # -- the S-step -------------------------------------------------------------------------
 
-    def _sstep(self, samples: Samples, train_conv: bool) -> list[float]:
-        """Train the policy on the samples' states towards the current controllers' mean actions."""
+    def _features(self, samples: Samples) -> torch.Tensor:
+        """Feature points [N T, 64] of this iteration's images, computed once per encoder: the KL
+        reference's fit and a frozen-conv S-step use the same ones."""
+        c = self._feature_cache
+        if c is None or c[0] is not samples.obs_image or c[1] != self._encoder_version:
+            images = samples.obs_image.reshape(samples.N * samples.T, *samples.obs_image.shape[2:])
+            c = self._feature_cache = (samples.obs_image, self._encoder_version, self.policy.features(images))
+        return c[2]
+
+    def _sstep(self, samples: Samples, train_conv: bool, keep: bool = False) -> list[float]:
+        """Train the policy on the samples' states towards the current controllers' mean actions (and on
+        the replayed iterations'); ``keep``: replay this iteration's data in the next S-steps."""
         N, T = samples.N, samples.T
         ctrls = [self.states[m].controller for m in samples.condition]
         K = np.stack([c.K for c in ctrls])  # [N, T, dU, dX]
@@ -77,10 +110,33 @@ class MDGPSAlgorithm(Algorithm):
         prc = np.stack([c.inv_pol_covar for c in ctrls])  # [N, T, dU, dU]
         u_target = np.einsum("ntij,ntj->nti", K, samples.x) + k  # the controllers act on the true state
         flat = lambda a: a.reshape(N * T, *a.shape[2:])  # noqa: E731
-        obs = flat(samples.observed())  # the policy on what it observes
-        return self.policy.fit(
-            flat(samples.obs_image), obs, flat(u_target), flat(prc), self.cfg.policy, train_conv, self.rng
+        images = flat(samples.obs_image)
+        now = SStepData(images, flat(samples.observed()), flat(u_target), flat(prc))  # the policy on what it observes
+        data = [*self._replay, now]
+        features = None
+        if not train_conv:
+            now.features, now.encoder_version = self._features(samples), self._encoder_version
+            for d in data:
+                if d.features is None or d.encoder_version != self._encoder_version:
+                    d.features, d.encoder_version = self.policy.features(d.images), self._encoder_version
+            features = torch.cat([d.features for d in data])
+        joined = lambda name: np.concatenate([getattr(d, name) for d in data])  # noqa: E731
+        losses = self.policy.fit(
+            joined("images") if train_conv and len(data) > 1 else images,
+            joined("obs"),
+            joined("u_target"),
+            joined("precision"),
+            self.cfg.policy,
+            train_conv,
+            self.rng,
+            features=features,
+            current_precision=now.precision,
         )
+        if train_conv:
+            self._encoder_version += 1
+        if keep:
+            self._replay = data[max(0, len(data) - self.cfg.policy.replay_iterations + 1) :]
+        return losses
 
     def _train_conv(self, itr: int) -> bool:
         return itr >= self.cfg.algorithm.frozen_conv_iterations
@@ -95,7 +151,9 @@ class MDGPSAlgorithm(Algorithm):
             N, T = samples.N, samples.T
             flat_img = samples.obs_image.reshape(N * T, *samples.obs_image.shape[2:])
             # The policy acts on what it observes; its linear fit is in the true state the C-step uses.
-            u_pol = self.policy.mean_actions(flat_img, samples.observed().reshape(N * T, -1)).reshape(N, T, -1)
+            u_pol = self.policy.mean_actions(
+                flat_img, samples.observed().reshape(N * T, -1), self._features(samples)
+            ).reshape(N, T, -1)
             fits = {}
             for m in self.active:
                 sel = samples.condition == m
@@ -107,7 +165,7 @@ class MDGPSAlgorithm(Algorithm):
     def after_cstep(self, itr: int, samples: Samples) -> dict:
         train_conv = self._train_conv(itr)
         with self.timed("t_sstep"):
-            self._losses += self._sstep(samples, train_conv)
+            self._losses += self._sstep(samples, train_conv, keep=True)
         tail = self._losses[-max(1, len(self._losses) // 10) :]
         return {
             "sampled_from": "policy" if self._on_policy(itr) else "controllers",
@@ -118,8 +176,13 @@ class MDGPSAlgorithm(Algorithm):
     # -- checkpointing ------------------------------------------------------------------------
 
     def state_dict(self) -> dict:
-        return {**super().state_dict(), "policy": self.policy.state_dict()}
+        replay = [
+            {"images": d.images, "obs": d.obs, "u_target": d.u_target, "precision": d.precision} for d in self._replay
+        ]
+        return {**super().state_dict(), "policy": self.policy.state_dict(), "replay": replay}
 
     def load_state_dict(self, s: dict) -> None:
         super().load_state_dict(s)
         self.policy.load_state_dict(s["policy"])
+        # Feature points are recomputed from the images: the same encoder on the same batches gives the same.
+        self._replay = [SStepData(**d) for d in s.get("replay", [])]  # checkpoints before replay lack it

@@ -50,11 +50,12 @@ class GaussianPolicy(Controller):
                 [self.net.encoder(images_to_tensor(images[i : i + CHUNK])) for i in range(0, len(images), CHUNK)]
             )
 
-    def mean_actions(self, images: np.ndarray, x: np.ndarray) -> np.ndarray:
-        """Mean torques [B, 7] for images [B, H, W, 3] and states x [B, 32]."""
+    def mean_actions(self, images: np.ndarray, x: np.ndarray, features: torch.Tensor | None = None) -> np.ndarray:
+        """Mean torques [B, 7] for images [B, H, W, 3] and states x [B, 32]; ``features``: the images'
+        feature points if already computed (:meth:`features`)."""
         with torch.no_grad():
             state = torch.as_tensor(x, dtype=torch.float32)
-            u = self.net.forward_features(self.features(images), state)
+            u = self.net.forward_features(self.features(images) if features is None else features, state)
         return u.double().numpy()
 
     def act(
@@ -76,6 +77,8 @@ class GaussianPolicy(Controller):
         cfg: PolicyConfig,
         train_conv: bool,
         rng: np.random.Generator,
+        features: torch.Tensor | None = None,
+        current_precision: np.ndarray | None = None,
     ) -> list[float]:
         """Precision-weighted regression of the mean action onto the controllers' mean actions.
 
@@ -83,7 +86,9 @@ class GaussianPolicy(Controller):
             images: [B, H, W, 3] uint8; x: [B, 32] states; u_target: [B, 7] the controllers' mean
             actions there [N m]; precision: [B, 7, 7] the controllers' inverse action covariances.
             train_conv: train the whole network (else the conv layers stay frozen and their
-            feature points are computed once).
+            feature points are computed once, or taken from ``features`` [B, 64]).
+            current_precision: [n, 7, 7] the current controllers' precisions, which set the policy's
+            variance; None: ``precision`` (the regression may also hold older iterations' targets).
         Returns the loss of every Adam step.
         """
         net = self.net
@@ -98,7 +103,10 @@ class GaussianPolicy(Controller):
         state = torch.as_tensor(x, dtype=torch.float32)
         params = list(net.parameters()) if train_conv else list(net.fc.parameters())
         opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
-        features = None if train_conv else self.features(images)
+        if train_conv:
+            features = None
+        elif features is None:
+            features = self.features(images)
         steps = cfg.full_sstep_iterations if train_conv else cfg.sstep_iterations
         losses = []
         for _ in range(steps):
@@ -113,7 +121,7 @@ class GaussianPolicy(Controller):
             opt.step()
             losses.append(float(loss.detach()))
         # GPS: the policy's variance is the inverse of the mean precision's diagonal.
-        self.var = 1.0 / np.diag(precision.mean(axis=0))
+        self.var = 1.0 / np.diag((precision if current_precision is None else current_precision).mean(axis=0))
         return losses
 
     def state_dict(self) -> dict:
