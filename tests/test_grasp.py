@@ -38,12 +38,13 @@ def test_featherstone_grasp_routine_still_holds():
 def test_descent_levels_and_lowers_the_jaw_onto_a_flat_part():
     """A washer (6.6 mm) with the jaw left 1.2 cm too high, 1 cm off in xy and tilted 8 degrees, as a
     policy's episode ends: the routine closing where the jaw is misses it; grasp.descend holds it. From
-    5 cm above (more than grasp.descend_max) the episode did not reach the part and the descent is not made."""
+    5 cm above (more than grasp.descend_max) the episode did not reach the part and the descent is not made:
+    the routine runs as without it."""
     from wgps.ik import solve_tool_ik
 
     washer = "scenes/parts/test/test_washer_0.usda"
     outcomes = {}
-    for descend, height in ((False, 0.012), (True, 0.012), (True, 0.05)):
+    for descend, height in ((False, 0.012), (True, 0.012), (True, 0.05), (False, 0.05)):
         world = make_world(
             2,
             f"scene.object={washer}",
@@ -62,6 +63,8 @@ def test_descent_levels_and_lowers_the_jaw_onto_a_flat_part():
     held = outcomes[True, 0.012]
     assert held.success.all(), f"{held.reason}, lift {held.lift}"
     assert not outcomes[True, 0.05].success.any(), outcomes[True, 0.05].reason
+    for key, value in vars(outcomes[False, 0.05]).items():
+        np.testing.assert_array_equal(getattr(outcomes[True, 0.05], key), value, err_msg=key)
 
 
 def test_mujoco_routine_maps_the_newton_state():

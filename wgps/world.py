@@ -653,8 +653,9 @@ class World:
         descending = np.empty((0, *q_now.shape))
         if cfg.descend:
             q_low = self._descended(q_now)
-            descending = q_now + _cosine_blend(cfg.descend_steps, cfg.descend_steps) * (q_low - q_now)
-            q_now = q_low
+            if not np.array_equal(q_low, q_now):  # where no world descends, the routine closes at once
+                descending = q_now + _cosine_blend(cfg.descend_steps, cfg.descend_steps) * (q_low - q_now)
+                q_now = q_low
         closing = np.broadcast_to(q_now, (cfg.close_steps, *q_now.shape))
         back = _cosine_blend(cfg.return_steps, cfg.return_steps + cfg.hold_steps)
         returning = q_now + back * (self.initial_q - q_now)
