@@ -318,6 +318,37 @@ def test_mdgps_with_believed_pose_errors_resumes_exactly(tmp_path):
 
 
 @pytest.mark.slow
+def test_trained_policy_averages_the_last_sstep_policies(tmp_path):
+    """policy.average_iterations = 2 (the default): policy.pt holds the mean weights of the policies after
+    the last two S-steps (the checkpoints keep the latest live policy), while training itself, which
+    samples from the latest, is the same as with 1."""
+    import pickle
+
+    import torch
+
+    args = tiny_mdgps(tmp_path / "vision")
+    runs = {}
+    for k in (1, 2):
+        runs[k] = tmp_path / f"avg{k}"
+        r = run("--out", str(runs[k]), *args, "--policy.average_iterations", str(k))
+        assert r.returncode == 0, r.stderr[-2000:]
+    keys = ("mean_cost", "final_eef_distance_m", "kl", "grasp_success")
+    assert _rows(runs[1], keys) == _rows(runs[2], keys)
+    live = [
+        pickle.loads((runs[2] / f).read_bytes())["algorithm"]["policy"]["net"]
+        for f in ("checkpoint.prev.pkl", "checkpoint.pkl")
+    ]
+    last = torch.load(runs[1] / "policy.pt", weights_only=False)["policy"]["net"]
+    mean = torch.load(runs[2] / "policy.pt", weights_only=False)["policy"]["net"]
+    moved = 0
+    for name, v in mean.items():
+        assert torch.equal(last[name], live[1][name]), name
+        assert torch.equal(v, (live[0][name] + live[1][name]) / 2), name
+        moved += not torch.equal(live[0][name], live[1][name])
+    assert moved > 0  # the second S-step changed the policy, so the mean is neither of the two
+
+
+@pytest.mark.slow
 def test_sstep_replay_resumes_exactly_and_changes_the_policy(tmp_path):
     """policy.replay_iterations = 2: the S-step also regresses on the previous iteration's samples, which
     the checkpoint keeps. Three iterations (frozen, frozen, full) in one go equal one, then a resume;

@@ -82,12 +82,29 @@ class MDGPSAlgorithm(Algorithm):
         self._encoder_version = 0
         """Counts the S-steps that trained the conv layers: feature points computed before are stale."""
         self._feature_cache: tuple[np.ndarray, int, torch.Tensor] | None = None
+        self._recent: list[dict] = []
+        """The policy's state after each of the latest S-steps (at most policy.average_iterations), oldest first."""
 
     def _on_policy(self, itr: int | None) -> bool:
         return itr is None or (self.cfg.algorithm.sample_on == "policy" and itr > 0)
 
     def acting_controller(self, name: str, itr: int | None) -> Controller:
+        if itr is None:
+            return self.trained_policy()
         return self.policy if self._on_policy(itr) else super().acting_controller(name, itr)
+
+    def trained_policy(self) -> GaussianPolicy:
+        """The policy training delivers: the mean weights of the latest S-steps' policies
+        (policy.average_iterations), the latest one's variance and observation normalisation."""
+        if len(self._recent) < 2:
+            return self.policy
+        nets = [r["net"] for r in self._recent]
+        mean = {
+            k: torch.stack([n[k] for n in nets]).mean(0) if v.is_floating_point() else v for k, v in nets[-1].items()
+        }
+        trained = GaussianPolicy(PolicyNet(self.cfg.camera.height))
+        trained.load_state_dict({**self._recent[-1], "net": mean})
+        return trained
 
     # -- the S-step -------------------------------------------------------------------------
 
@@ -166,6 +183,7 @@ class MDGPSAlgorithm(Algorithm):
         train_conv = self._train_conv(itr)
         with self.timed("t_sstep"):
             self._losses += self._sstep(samples, train_conv, keep=True)
+        self._recent = [*self._recent, self.policy.state_dict()][-self.cfg.policy.average_iterations :]
         tail = self._losses[-max(1, len(self._losses) // 10) :]
         return {
             "sampled_from": "policy" if self._on_policy(itr) else "controllers",
@@ -179,10 +197,12 @@ class MDGPSAlgorithm(Algorithm):
         replay = [
             {"images": d.images, "obs": d.obs, "u_target": d.u_target, "precision": d.precision} for d in self._replay
         ]
-        return {**super().state_dict(), "policy": self.policy.state_dict(), "replay": replay}
+        return {**super().state_dict(), "policy": self.policy.state_dict(), "replay": replay, "recent": self._recent}
 
     def load_state_dict(self, s: dict) -> None:
         super().load_state_dict(s)
         self.policy.load_state_dict(s["policy"])
         # Feature points are recomputed from the images: the same encoder on the same batches gives the same.
         self._replay = [SStepData(**d) for d in s.get("replay", [])]  # checkpoints before replay lack it
+        # Checkpoints from before the average hold only the latest policy.
+        self._recent = s.get("recent", [self.policy.state_dict()])

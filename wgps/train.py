@@ -306,7 +306,7 @@ def _train(cfg, cfg_dict, out, folder, checkpoint, code, pool, name, config_path
     t0 = time.perf_counter()
     if a.mode == "mdgps":
         camera = load_task(cfg.scene).camera
-        save_policy(out / "policy.pt", algo.policy, cfg_dict, code, camera.view() if camera else None)
+        save_policy(out / "policy.pt", algo.trained_policy(), cfg_dict, code, camera.view() if camera else None)
         final = algo.evaluate(recording_dir=out / "recordings")
         phases = ("t_sample", "t_grasp", "t_dynamics", "t_policy_fit", "t_trajopt", "t_sstep")
         result |= {
