@@ -89,10 +89,6 @@ RUNS = {
         # float32 on every CPU: "auto" trains in bf16 only where the CPU has it natively
         "--vision.precision",
         "fp32",
-        # the records predate the weight average of the last S-steps' policies (policy.average_iterations),
-        # which changes the trained policy; test_train holds the average to its own test
-        "--policy.average_iterations",
-        "1",
     ],
 }
 #: Columns and keys that are wall times or code versions, not behaviour.

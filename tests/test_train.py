@@ -319,31 +319,32 @@ def test_mdgps_with_believed_pose_errors_resumes_exactly(tmp_path):
 
 @pytest.mark.slow
 def test_trained_policy_averages_the_last_sstep_policies(tmp_path):
-    """policy.average_iterations = 2 (the default): policy.pt holds the mean weights of the policies after
-    the last two S-steps (the checkpoints keep the latest live policy), while training itself, which
-    samples from the latest, is the same as with 1."""
+    """policy.average_iterations = 2: policy.pt holds the mean weights of the policies after the last two
+    S-steps (the checkpoints keep the latest live policy), also after a resume, while training itself,
+    which samples from the latest, is the same as with 1."""
     import pickle
 
     import torch
 
     args = tiny_mdgps(tmp_path / "vision")
-    runs = {}
-    for k in (1, 2):
-        runs[k] = tmp_path / f"avg{k}"
-        r = run("--out", str(runs[k]), *args, "--policy.average_iterations", str(k))
-        assert r.returncode == 0, r.stderr[-2000:]
     keys = ("mean_cost", "final_eef_distance_m", "kl", "grasp_success")
-    assert _rows(runs[1], keys) == _rows(runs[2], keys)
+    full, split = _resume_equals_uninterrupted(tmp_path, [*args, "--policy.average_iterations", "2"], keys)
+    last_run = tmp_path / "last"
+    r = run("--out", str(last_run), *args, "--policy.average_iterations", "1")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert _rows(last_run, keys) == _rows(full, keys)
     live = [
-        pickle.loads((runs[2] / f).read_bytes())["algorithm"]["policy"]["net"]
+        pickle.loads((full / f).read_bytes())["algorithm"]["policy"]["net"]
         for f in ("checkpoint.prev.pkl", "checkpoint.pkl")
     ]
-    last = torch.load(runs[1] / "policy.pt", weights_only=False)["policy"]["net"]
-    mean = torch.load(runs[2] / "policy.pt", weights_only=False)["policy"]["net"]
+    last, mean, resumed = (
+        torch.load(d / "policy.pt", weights_only=False)["policy"]["net"] for d in (last_run, full, split)
+    )
     moved = 0
     for name, v in mean.items():
         assert torch.equal(last[name], live[1][name]), name
         assert torch.equal(v, (live[0][name] + live[1][name]) / 2), name
+        assert torch.equal(resumed[name], v), name
         moved += not torch.equal(live[0][name], live[1][name])
     assert moved > 0  # the second S-step changed the policy, so the mean is neither of the two
 

@@ -329,10 +329,10 @@ class PolicyConfig:
     """L2 weight decay of Adam."""
     linearization_prior: Annotated[float, Range(ge=0)] = 1.0
     """Weight [samples] of the pooled regression prior in the policy's linear-Gaussian fit."""
-    average_iterations: Annotated[int, Range(ge=1)] = 2
+    average_iterations: Annotated[int, Range(ge=1)] = 1
     """The trained policy (``policy.pt``, the final evaluation) has the mean weights of the policies after
-    the last this-many S-steps (training samples from the latest): one S-step moved a policy's duck
-    grasps from 18/20 to 3/20; 1: the last policy."""
+    the last this-many S-steps (training samples from the latest); 1: the last policy. Measured at 2 on three
+    trainings: 318 against 303 of 360 trials on the six objects, 288 against 300 of 420 on generated parts."""
     replay_iterations: Annotated[int, Range(ge=1)] = 1
     """Iterations whose samples the S-step regresses on: this one's and the latest before it (with the
     controllers' targets of their own iteration), so a policy trained on a few objects per iteration keeps
