@@ -347,6 +347,18 @@ def test_trained_policy_averages_the_last_sstep_policies(tmp_path):
         assert torch.equal(resumed[name], v), name
         moved += not torch.equal(live[0][name], live[1][name])
     assert moved > 0  # the second S-step changed the policy, so the mean is neither of the two
+    # tools/checkpoint_policy.py writes the same policies from a run trained without the average
+    for which, expected in (("mean", mean), ("previous", live[0])):
+        out = tmp_path / f"{which}.pt"
+        r = subprocess.run(
+            [sys.executable, "tools/checkpoint_policy.py", str(last_run), "--which", which, "--out", str(out)],
+            cwd=PROJECT_ROOT,
+            capture_output=True,
+            text=True,
+        )
+        assert r.returncode == 0, r.stderr[-2000:]
+        written = torch.load(out, weights_only=False)["policy"]["net"]
+        assert all(torch.equal(written[k], v) for k, v in expected.items()), which
 
 
 @pytest.mark.slow

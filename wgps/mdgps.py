@@ -25,7 +25,7 @@ import torch
 from wgps.algorithm import Algorithm, IterationStats
 from wgps.controller import Controller, LinearGaussianController
 from wgps.policy.networks import PolicyNet
-from wgps.policy.policy import GaussianPolicy
+from wgps.policy.policy import GaussianPolicy, mean_policy
 from wgps.policy.sstep import fit_policy_linearization
 from wgps.samples import Samples
 
@@ -98,13 +98,7 @@ class MDGPSAlgorithm(Algorithm):
         (policy.average_iterations), the latest one's variance and observation normalisation."""
         if len(self._recent) < 2:
             return self.policy
-        nets = [r["net"] for r in self._recent]
-        mean = {
-            k: torch.stack([n[k] for n in nets]).mean(0) if v.is_floating_point() else v for k, v in nets[-1].items()
-        }
-        trained = GaussianPolicy(PolicyNet(self.cfg.camera.height))
-        trained.load_state_dict({**self._recent[-1], "net": mean})
-        return trained
+        return mean_policy(self._recent, self.cfg.camera.height)
 
     # -- the S-step -------------------------------------------------------------------------
 

@@ -137,6 +137,16 @@ class GaussianPolicy(Controller):
         self.normalised = s["normalised"]
 
 
+def mean_policy(states: list[dict], image_height: int) -> GaussianPolicy:
+    """A policy with the mean weights of ``states`` (:meth:`GaussianPolicy.state_dict`, oldest first) and the
+    last one's variance and observation normalisation."""
+    nets = [s["net"] for s in states]
+    mean = {k: torch.stack([n[k] for n in nets]).mean(0) if v.is_floating_point() else v for k, v in nets[-1].items()}
+    policy = GaussianPolicy(PolicyNet(image_height))
+    policy.load_state_dict({**states[-1], "net": mean})
+    return policy
+
+
 # -- policy.pt ---------------------------------------------------------------------------------
 
 
