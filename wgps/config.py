@@ -334,9 +334,10 @@ class PolicyConfig:
     the last this-many S-steps (training samples from the latest); 1: the last policy. Measured at 2 on three
     trainings: 318 against 303 of 360 trials on the six objects, 288 against 300 of 420 on generated parts."""
     replay_iterations: Annotated[int, Range(ge=1)] = 1
-    """Iterations whose samples the S-step regresses on: this one's and the latest before it (with the
-    controllers' targets of their own iteration), so a policy trained on a few objects per iteration keeps
-    the others; 1: this iteration's only (GPS)."""
+    """Iterations whose samples the S-step regresses on: this one's and the latest ones before it (with the
+    controllers' targets of their own iteration), so a policy trained on a few objects per iteration might
+    keep the others; 1: this iteration's only (GPS). Measured at 4 on two trainings: worse (165 against 189
+    of 240 trials on the six objects)."""
 
 
 @dataclass

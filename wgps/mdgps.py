@@ -82,8 +82,9 @@ class MDGPSAlgorithm(Algorithm):
         self._encoder_version = 0
         """Counts the S-steps that trained the conv layers: feature points computed before are stale."""
         self._feature_cache: tuple[np.ndarray, int, torch.Tensor] | None = None
-        self._recent: list[dict] = []
-        """The policy's state after each of the latest S-steps (at most policy.average_iterations), oldest first."""
+        self._earlier: list[dict] = []
+        """The policy's state after each of the S-steps before the latest one that the trained policy averages
+        (at most policy.average_iterations - 1), oldest first; the latest is ``self.policy``."""
 
     def _on_policy(self, itr: int | None) -> bool:
         return itr is None or (self.cfg.algorithm.sample_on == "policy" and itr > 0)
@@ -96,9 +97,9 @@ class MDGPSAlgorithm(Algorithm):
     def trained_policy(self) -> GaussianPolicy:
         """The policy training delivers: the mean weights of the latest S-steps' policies
         (policy.average_iterations), the latest one's variance and observation normalisation."""
-        if len(self._recent) < 2:
+        if not self._earlier:
             return self.policy
-        return mean_policy(self._recent, self.cfg.camera.height)
+        return mean_policy([*self._earlier, self.policy.state_dict()], self.cfg.camera.height)
 
     # -- the S-step -------------------------------------------------------------------------
 
@@ -175,9 +176,11 @@ class MDGPSAlgorithm(Algorithm):
 
     def after_cstep(self, itr: int, samples: Samples) -> dict:
         train_conv = self._train_conv(itr)
+        averaged = self.cfg.policy.average_iterations - 1  # earlier S-steps' policies in the average
+        if itr > 0 and averaged:  # the policy after the last iteration's S-step (iteration 0 has none before it)
+            self._earlier = [*self._earlier, self.policy.state_dict()][-averaged:]
         with self.timed("t_sstep"):
             self._losses += self._sstep(samples, train_conv, keep=True)
-        self._recent = [*self._recent, self.policy.state_dict()][-self.cfg.policy.average_iterations :]
         tail = self._losses[-max(1, len(self._losses) // 10) :]
         return {
             "sampled_from": "policy" if self._on_policy(itr) else "controllers",
@@ -191,12 +194,11 @@ class MDGPSAlgorithm(Algorithm):
         replay = [
             {"images": d.images, "obs": d.obs, "u_target": d.u_target, "precision": d.precision} for d in self._replay
         ]
-        return {**super().state_dict(), "policy": self.policy.state_dict(), "replay": replay, "recent": self._recent}
+        return {**super().state_dict(), "policy": self.policy.state_dict(), "replay": replay, "earlier": self._earlier}
 
     def load_state_dict(self, s: dict) -> None:
         super().load_state_dict(s)
         self.policy.load_state_dict(s["policy"])
         # Feature points are recomputed from the images: the same encoder on the same batches gives the same.
         self._replay = [SStepData(**d) for d in s.get("replay", [])]  # checkpoints before replay lack it
-        # Checkpoints from before the average hold only the latest policy.
-        self._recent = s.get("recent", [self.policy.state_dict()])
+        self._earlier = s.get("earlier", [])  # checkpoints before the average lack it
