@@ -71,13 +71,15 @@ def atomic_write(path: Path, data: bytes | str, previous: Path | None = None) ->
 
 @functools.cache
 def code_version() -> str:
-    """The git commit of the code that runs (``abc1234``, ``-dirty`` with uncommitted changes), or ``unknown``."""
+    """The git commit of the code that runs (``abc1234``, ``-dirty`` with uncommitted changes to tracked
+    files), or ``unknown``. Untracked files (a run folder, a link to one) do not make it dirty, as in
+    setuptools-scm."""
     try:
         rev = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], cwd=_ROOT, capture_output=True, text=True, check=True
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "status", "--porcelain"], cwd=_ROOT, capture_output=True, text=True
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=_ROOT, capture_output=True, text=True
         ).stdout.strip()
         return rev + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
