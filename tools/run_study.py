@@ -146,7 +146,7 @@ def main() -> int:
     ]
     for s, r in results.items():
         f = r["final_policy"]
-        per = ", ".join(f"{o} {v['grasp_success']:.0%}" for o, v in f["per_object"].items())
+        per = ", ".join(f"{Path(o).stem} {v['grasp_success']:.0%}" for o, v in f["per_object"].items())
         minutes = r["seconds"]["iterations"] / 60
         lines.append(
             f"| {s} | {f['grasp_success']:.0%} | {per} | {100 * f['final_eef_distance_m']:.2f} | "
