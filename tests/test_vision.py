@@ -45,6 +45,49 @@ def test_training_learns_where_the_square_is(one_torch_thread, bf16):
         assert trained[key] < 0.5 * guess, key
 
 
+def test_points_out_of_view_play_no_part_in_training(one_torch_thread):
+    """With a mask, whatever the labels of the points out of view say, training makes the same net."""
+    import torch
+
+    images, labels = _squares(40)
+    rng = np.random.default_rng(1)
+    visible = np.ones((40, 6), bool)
+    visible[:, :3] = rng.uniform(size=(40, 3)) < 0.5
+    garbage = labels.copy()
+    garbage[np.repeat(~visible, 3, axis=1)] = rng.normal(scale=100.0, size=int(3 * (~visible).sum()))
+    runs = [train_vision(images, y, epochs=3, batch_size=8, progress=False, visible=visible) for y in (labels, garbage)]
+    (net_a, m_a), (net_b, m_b) = runs
+    for key, value in net_a.state_dict().items():
+        assert torch.equal(value, net_b.state_dict()[key]), key
+    for key in ("train_loss", "test_gripper_error_cm", "test_object_error_cm", "test_gripper_seen_share"):
+        assert m_a[key] == m_b[key], key
+    assert 0.3 < m_a["test_gripper_seen_share"] < 0.7
+    # Without the mask the same garbage changes the net.
+    net_c, _ = train_vision(images, garbage, epochs=3, batch_size=8, progress=False)
+    assert not torch.equal(net_c.state_dict()["head.0.weight"], net_a.state_dict()["head.0.weight"])
+
+
+def test_camera_in_view():
+    from wgps.scene.stage import load_task
+
+    cfg = load_config(WorldConfig)
+    camera = load_task(cfg.scene).camera
+    eye, right, up, forward = (camera.camera_to_world[:3, i] for i in (3, 0, 1, 2))
+    forward = -forward  # the camera looks along its local -Z
+    half = np.tan(0.5 * camera.vertical_fov)
+    points = np.array(
+        [
+            eye + forward,  # straight ahead
+            eye - forward,  # behind
+            eye + forward + 0.9 * half * up,  # near the top edge, inside
+            eye + forward + 1.1 * half * up,  # just above the image
+            eye + forward + 1.5 * half * right,  # right of a square image, inside a 2:1 one
+        ]
+    )
+    assert camera.in_view(points).tolist() == [True, False, True, False, False]
+    assert camera.in_view(points, aspect=2.0).tolist() == [True, False, True, False, True]
+
+
 @pytest.mark.slow
 def test_rendered_dataset(tmp_path, one_torch_thread):
     cfg = load_config(WorldConfig, overrides=["vision.objects=cube,parts-primitives:sphere"])

@@ -356,6 +356,9 @@ class VisionConfig:
     """Images per Adam step."""
     lr: Annotated[float, Range(gt=0)] = 2e-3
     """Adam's initial learning rate (decayed to 0 on a cosine over the epochs)."""
+    mask_unseen: bool = False
+    """Label points outside the camera's image (mostly the gripper's, high above the object) add nothing to the
+    loss or the held-out errors: the net cannot see them, and the policy knows its arm from q."""
     precision: Literal["auto", "bf16", "fp32"] = "fp32"
     """Number format of the conv layers while training; "auto" is bf16 where the CPU has it natively (2-4x
     faster there, but its net placed the grasp centres up to 1.2 cm worse: fp32 by default)."""

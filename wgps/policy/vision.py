@@ -158,11 +158,14 @@ def train_vision(
     conv1_init: Path | None = None,
     progress: bool = True,
     bf16: bool = False,
+    visible: np.ndarray | None = None,
 ):
     """Train :class:`VisionNet` (Adam with a cosine-decayed rate, MSE on normalised labels); returns (net,
     metrics with held-out error [cm], measured in float32 as the policy runs the layers).
 
     ``bf16`` trains the conv layers in bfloat16 (see :class:`~wgps.policy.networks.ConvEncoder`).
+    ``visible`` [N, 6] bool marks the label points the image shows; the others add nothing to the loss or
+    to the held-out errors (``test_gripper_error_all_cm`` keeps the error over every gripper point).
     """
     import torch
 
@@ -177,8 +180,16 @@ def train_vision(
     if conv1_init is not None:
         load_conv1(net, conv1_init)
     y = torch.as_tensor(labels)
+    # Per label coordinate [N, 18]: 1 where its point is in the image (or no mask is given), else 0.
+    weight = torch.ones_like(y) if visible is None else torch.as_tensor(np.repeat(visible, 3, axis=1), dtype=y.dtype)
     # The ELU output cannot go below -1: scale labels into (0, 1) rather than to zero mean, unit variance.
-    lo, hi = y[train].min(0).values, y[train].max(0).values
+    # Over the points in view only, so the points out of view play no part in training at all.
+    seen_train = weight[train] > 0
+    inf = torch.tensor(float("inf"), dtype=y.dtype)
+    lo = torch.where(seen_train, y[train], inf).min(0).values
+    hi = torch.where(seen_train, y[train], -inf).max(0).values
+    never = ~seen_train.any(0)
+    lo[never], hi[never] = y[train][:, never].min(0).values, y[train][:, never].max(0).values
     span = (hi - lo) + 1e-3
     net.label_mean.copy_(lo - 0.1 * span)
     net.label_std.copy_(1.2 * span)
@@ -198,7 +209,8 @@ def train_vision(
         for i in range(0, len(train), batch_size):
             idx = train[i : i + batch_size]
             pred = net(images_to_tensor(images[idx]), bf16)
-            loss = torch.mean((pred - (y[idx] - net.label_mean) / net.label_std) ** 2)
+            w = weight[idx]
+            loss = torch.sum(w * (pred - (y[idx] - net.label_mean) / net.label_std) ** 2) / w.sum().clamp(min=1.0)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -208,13 +220,24 @@ def train_vision(
     with torch.no_grad():
         pred = torch.cat([net.predict(images_to_tensor(images[test[i : i + 64]])) for i in range(0, len(test), 64)])
         err = (pred - y[test]).reshape(-1, 6, 3).norm(dim=-1)  # per point [m]
+    seen = weight[test, ::3] > 0  # [n_test, 6]
     metrics = {
         "train_loss": losses,
         "test_images": int(n_test),
-        "test_gripper_error_cm": float(100 * err[:, :3].mean()),
-        "test_object_error_cm": float(100 * err[:, 3:].mean()),
+        "test_gripper_error_cm": float(100 * err[:, :3][seen[:, :3]].mean()),
+        "test_object_error_cm": float(100 * err[:, 3:][seen[:, 3:]].mean()),
+        "test_gripper_error_all_cm": float(100 * err[:, :3].mean()),
+        "test_gripper_seen_share": float(seen[:, :3].float().mean()),
     }
     return net, metrics
+
+
+def label_points_in_view(cfg: WorldConfig, labels: np.ndarray) -> np.ndarray:
+    """[N, 6] bool: which of the 6 points of each label [N, 18] lie inside the stage camera's image."""
+    from wgps.scene.stage import load_task
+
+    camera = load_task(cfg.scene).camera
+    return camera.in_view(labels.reshape(len(labels), 6, 3), cfg.camera.width / cfg.camera.height)
 
 
 def bf16_native() -> bool:
@@ -265,7 +288,10 @@ def pretrained_vision(cfg: WorldConfig, progress: bool = True):
     data_dir = dataset_dir(cfg)
     conv1 = Path(v.conv1_init) if v.conv1_init else None
     bf16 = v.precision == "bf16" or (v.precision == "auto" and bf16_native())
-    net_path = data_dir / f"vision_{_key(v.epochs, v.batch_size, v.lr, str(conv1), 'cosine', bf16)}.pt"
+    recipe = (v.epochs, v.batch_size, v.lr, str(conv1), "cosine", bf16)
+    if v.mask_unseen:  # the nets trained before the mask keep their names
+        recipe += ("mask_unseen",)
+    net_path = data_dir / f"vision_{_key(*recipe)}.pt"
     seconds = {"dataset": 0.0, "vision": 0.0}
     t0 = time.perf_counter()
     if not (data_dir / "complete.json").is_file():
@@ -277,9 +303,19 @@ def pretrained_vision(cfg: WorldConfig, progress: bool = True):
         net.load_state_dict(saved["net"])
         return net, saved["metrics"], seconds
     images, labels = load_dataset(data_dir)
+    visible = label_points_in_view(cfg, labels) if v.mask_unseen else None
     t1 = time.perf_counter()
     net, metrics = train_vision(
-        images, labels, v.epochs, v.batch_size, v.lr, seed=cfg.seed, conv1_init=conv1, progress=progress, bf16=bf16
+        images,
+        labels,
+        v.epochs,
+        v.batch_size,
+        v.lr,
+        seed=cfg.seed,
+        conv1_init=conv1,
+        progress=progress,
+        bf16=bf16,
+        visible=visible,
     )
     seconds["vision"] = time.perf_counter() - t1
     metrics.update(images=int(len(images)), train_seconds=seconds["vision"], bf16=bf16)
@@ -294,8 +330,8 @@ def check_objects(
     net, cfg: WorldConfig, objects: list[str], images: int, out: Path, progress: bool = True
 ) -> list[dict]:
     """The net's error on freshly rendered images of each of ``objects`` in its own colour (parts it may
-    never have seen), one row per object: mean gripper and object point errors and the object's grasp
-    centre error in the table plane [cm]."""
+    never have seen), one row per object: mean gripper and object point errors (over the points in the
+    image when ``vision.mask_unseen``) and the object's grasp centre error in the table plane [cm]."""
     import torch
 
     from wgps.policy.networks import images_to_tensor
@@ -315,13 +351,14 @@ def check_objects(
                 label.append(z["labels"].reshape(-1, 6, 3))
         pred, label = np.concatenate(pred), np.concatenate(label)
         err = np.linalg.norm(pred - label, axis=-1)
+        seen = label_points_in_view(cfg, label.reshape(-1, 18)) if cfg.vision.mask_unseen else np.ones(err.shape, bool)
         centre = np.linalg.norm((pred[:, 3:] - label[:, 3:]).mean(axis=1)[:, :2], axis=-1)
         rows.append(
             {
                 "object": group[0].stem.split("_", 1)[1].rsplit("_", 1)[0],
                 "images": len(err),
-                "gripper_error_cm": float(100 * err[:, :3].mean()),
-                "object_error_cm": float(100 * err[:, 3:].mean()),
+                "gripper_error_cm": float(100 * err[:, :3][seen[:, :3]].mean()),
+                "object_error_cm": float(100 * err[:, 3:][seen[:, 3:]].mean()),
                 "object_centre_xy_cm": float(100 * centre.mean()),
             }
         )
@@ -358,8 +395,11 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(2)
     cfg = load_config(WorldConfig, args.config, overrides)
     net, metrics, seconds = pretrained_vision(cfg)
+    every = metrics.get("test_gripper_error_all_cm")
     print(
-        f"vision net: held-out error gripper {metrics['test_gripper_error_cm']:.2f} cm, object "
+        f"vision net: held-out error gripper {metrics['test_gripper_error_cm']:.2f} cm"
+        + (f" (points in the image; {every:.2f} cm over all)" if every is not None else "")
+        + f", object "
         f"{metrics['test_object_error_cm']:.2f} cm "
         f"({metrics['images']} images; dataset {seconds['dataset']:.0f} s, training "
         f"{metrics['train_seconds']:.0f} s); kept in {cfg.vision.dir}"

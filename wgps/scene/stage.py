@@ -40,6 +40,15 @@ class CameraSpec:
     height: int | None
     prim_path: str
 
+    def in_view(self, points: np.ndarray, aspect: float = 1.0) -> np.ndarray:
+        """[...] bool: which of ``points`` [..., 3] (world [m]) project inside the image of width / height
+        ``aspect``, in front of the camera (occlusion is not considered)."""
+        world_to_camera = np.linalg.inv(self.camera_to_world)
+        p = np.asarray(points, dtype=np.float64) @ world_to_camera[:3, :3].T + world_to_camera[:3, 3]
+        depth = -p[..., 2]
+        half_height = math.tan(0.5 * self.vertical_fov) * np.maximum(depth, 1e-9)
+        return (depth > 0) & (np.abs(p[..., 1]) < half_height) & (np.abs(p[..., 0]) < aspect * half_height)
+
     def view(self) -> dict:
         """What makes the images: the [4, 4] camera-to-world pose (translation in the last column) and the
         vertical field of view [deg]; a policy records it (``policy.pt``) and runs only under the same."""
