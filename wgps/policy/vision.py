@@ -1,7 +1,7 @@
 """Vision pre-training: a rendered dataset of primitive shapes with the arm at random or reaching, and the net.
 
     python -m wgps.policy.vision [--config configs/world.toml] [--images 3000] [--epochs 40]
-                                 [--out runs/vision] [--conv1-init PATH]   (or --vision.KEY VALUE)
+                                 [--out runs/vision] [--conv1-init PATH] [--seed S]   (or --vision.KEY VALUE)
 
 The dataset: each image shows one object of ``vision.objects`` (by default the three catalogue
 primitives and the generated primitives of varied size, ``parts-primitives``, the images split
@@ -374,6 +374,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--epochs", type=int, default=None, help="training epochs (vision.epochs)")
     p.add_argument("--out", type=Path, default=None, help="dataset and net folder (vision.dir)")
     p.add_argument("--conv1-init", type=Path, default=None, help="first-layer weights file (vision.conv1_init)")
+    p.add_argument("--seed", default=None, help="seed of the dataset and the training, as wgps.train's")
     p.add_argument(
         "--check",
         default="",
@@ -393,6 +394,8 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(2)
+    if args.seed is not None:
+        overrides.append(f"seed={args.seed}")
     cfg = load_config(WorldConfig, args.config, overrides)
     net, metrics, seconds = pretrained_vision(cfg)
     every = metrics.get("test_gripper_error_all_cm")
