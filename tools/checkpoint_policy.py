@@ -19,8 +19,7 @@ from pathlib import Path
 import torch
 
 from wgps.errors import WgpsError
-from wgps.policy.networks import PolicyNet
-from wgps.policy.policy import GaussianPolicy, load_policy, mean_policy, policy_file, save_policy
+from wgps.policy.policy import load_policy, mean_policy, policy_file, save_policy
 
 
 def checkpoint_policy_state(run: Path, name: str) -> tuple[int, dict]:
@@ -47,12 +46,13 @@ def main(argv: list[str] | None = None) -> int:
         (i_prev, prev), (i_last, last) = (
             checkpoint_policy_state(args.run, n) for n in ("checkpoint.prev.pkl", "checkpoint.pkl")
         )
-        if args.which == "mean":
-            policy, what = mean_policy([prev, last], cfg.camera.height), f"mean of iterations {i_prev} and {i_last}"
-        else:
-            i, state = (i_last, last) if args.which == "last" else (i_prev, prev)
-            policy, what = GaussianPolicy(PolicyNet(cfg.camera.height)), f"iteration {i}"
-            policy.load_state_dict(state)
+        # The mean of one state is that state exactly.
+        states, what = {
+            "previous": ([prev], f"iteration {i_prev}"),
+            "last": ([last], f"iteration {i_last}"),
+            "mean": ([prev, last], f"mean of iterations {i_prev} and {i_last}"),
+        }[args.which]
+        policy = mean_policy(states, cfg.camera.height)
         save_policy(args.out, policy, saved["config"], saved["code"], saved.get("camera"))
     except WgpsError as exc:
         print(f"error: {exc}", file=sys.stderr)
