@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from wgps.config import (
+    EARLIER_VALUES,
     RETIRED_KEYS,
     ConfigError,
     Range,
@@ -189,6 +190,17 @@ def test_snapshot_drops_retired_keys_but_config_files_reject_them(tmp_path):
         from_dict(WorldConfig, {"algorithm": {"eval_rollouts": 3}})
     # A retired key that were a field again would be dropped from every snapshot.
     assert not RETIRED_KEYS & set(dict(_leaves(WorldConfig)))
+
+
+def test_snapshot_without_a_newer_key_keeps_the_behaviour_it_was_made_with():
+    """vision.mask_unseen came in defaulting to true: a run or policy snapshot from before it trained its
+    vision net without the mask, so loading it (evaluate, resume) must say false; a new snapshot keeps its own."""
+    new = to_dict(WorldConfig())
+    assert new["vision"]["mask_unseen"] is True and from_snapshot(WorldConfig, new) == WorldConfig()
+    old = {**new, "vision": {k: v for k, v in new["vision"].items() if k != "mask_unseen"}}
+    assert from_snapshot(WorldConfig, old).vision.mask_unseen is False
+    assert "mask_unseen" not in old["vision"]  # the snapshot itself is left as it is
+    assert set(EARLIER_VALUES) <= set(dict(_leaves(WorldConfig)))
 
 
 def test_config_imports_only_errors_from_wgps():

@@ -356,9 +356,10 @@ class VisionConfig:
     """Images per Adam step."""
     lr: Annotated[float, Range(gt=0)] = 2e-3
     """Adam's initial learning rate (decayed to 0 on a cosine over the epochs)."""
-    mask_unseen: bool = False
-    """Label points outside the camera's image (mostly the gripper's, high above the object) add nothing to the
-    loss or the held-out errors: the net cannot see them, and the policy knows its arm from q."""
+    mask_unseen: bool = True
+    """Label points outside the camera's image (42% of the gripper's, high above the object) add nothing to the
+    loss or the held-out errors: the net cannot see them, and the policy knows its arm from q (measured:
+    all-primitives policies of seeds 0 and 1 went from 189 to 217 of 240 grasps on the six objects)."""
     precision: Literal["auto", "bf16", "fp32"] = "fp32"
     """Number format of the conv layers while training; "auto" is bf16 where the CPU has it natively (2-4x
     faster there, but its net placed the grasp centres up to 1.2 cm worse: fp32 by default)."""
@@ -511,6 +512,9 @@ T = typing.TypeVar("T")
 #: ``policy.pt``'s "config"). :func:`from_snapshot` drops them; a TOML file or an override that
 #: sets one is still rejected, since it would silently have no effect.
 RETIRED_KEYS = frozenset({"algorithm.eval_rollouts"})
+#: Keys added with a default other than the behaviour before them: a snapshot written before a key existed
+#: (it lacks the key) gets the value that reproduces its run, not today's default.
+EARLIER_VALUES = {"vision.mask_unseen": False}
 
 
 @functools.cache
@@ -631,10 +635,20 @@ def _without_retired(data: dict, where: str = "") -> dict:
     }
 
 
+def _with_earlier_values(data: dict) -> dict:
+    data = dict(data)
+    for dotted, value in EARLIER_VALUES.items():
+        section, key = dotted.split(".")
+        if isinstance(data.get(section), dict) and key not in data[section]:
+            data[section] = {**data[section], key: value}
+    return data
+
+
 def from_snapshot(cls: type[T], data: dict) -> T:
     """Build ``cls`` from a saved config snapshot (:func:`to_dict` of an older version): as :func:`from_dict`,
-    but the :data:`RETIRED_KEYS` it may hold are dropped. ``data`` is left as it is."""
-    return from_dict(cls, _without_retired(data))
+    but the :data:`RETIRED_KEYS` it may hold are dropped and the :data:`EARLIER_VALUES` it lacks are filled in.
+    ``data`` is left as it is."""
+    return from_dict(cls, _with_earlier_values(_without_retired(data)))
 
 
 def with_object(cfg, name: str):

@@ -9,7 +9,8 @@ evenly between them) at a random placement on the table, and the arm either at a
 configuration near its initial pose or, like the policy's own images, part of the way from there
 to the object's grasping posture (:data:`REACH_FRACTION` of the images), and in a share of the
 images (``vision.random_colours``) the object in a random colour; the label is the gripper's
-3 points and the object's 3 grasp-posture points in the world [m] (as the state encodes them).
+3 points and the object's 3 grasp-posture points in the world [m] (as the state encodes them); with
+``vision.mask_unseen`` the points outside the image (mostly the gripper's) take no part in training.
 It is written once as .npz shards under ``<vision.dir>/dataset_<hash>`` and reused; so is the
 trained net (see :func:`pretrained_vision`).
 
