@@ -359,7 +359,8 @@ class VisionConfig:
     mask_unseen: bool = True
     """Label points outside the camera's image (42% of the gripper's, high above the object) add nothing to the
     loss or the held-out errors: the net cannot see them, and the policy knows its arm from q (measured over
-    3 seeds of the all-primitives set: novel objects 133 -> 159 of 180 grasps, primitives 170 -> 162)."""
+    3 seeds of the all-primitives set: novel objects 133 -> 159 of 180 grasps, primitives 170 -> 162; one
+    cylinder_cube training collapsed on it, 103 -> 50 of 120: results/vision_mask)."""
     precision: Literal["auto", "bf16", "fp32"] = "fp32"
     """Number format of the conv layers while training; "auto" is bf16 where the CPU has it natively (2-4x
     faster there, but its net placed the grasp centres up to 1.2 cm worse: fp32 by default)."""
