@@ -233,11 +233,13 @@ def train_vision(
     return net, metrics
 
 
-def label_points_in_view(cfg: WorldConfig, labels: np.ndarray) -> np.ndarray:
-    """[N, 6] bool: which of the 6 points of each label [N, 18] lie inside the stage camera's image."""
-    from wgps.scene.stage import load_task
+def label_points_in_view(cfg: WorldConfig, labels: np.ndarray, camera=None) -> np.ndarray:
+    """[N, 6] bool: which of the 6 points of each label [N, 18] lie inside the image of ``camera`` (a
+    :class:`~wgps.scene.stage.CameraSpec`; default: the stage's, read from ``cfg.scene``)."""
+    if camera is None:
+        from wgps.scene.stage import load_task
 
-    camera = load_task(cfg.scene).camera
+        camera = load_task(cfg.scene).camera
     return camera.in_view(labels.reshape(len(labels), 6, 3), cfg.camera.width / cfg.camera.height)
 
 
@@ -336,10 +338,13 @@ def check_objects(
     import torch
 
     from wgps.policy.networks import images_to_tensor
+    from wgps.scene.stage import load_task
 
     ccfg = dataclasses.replace(cfg, vision=dataclasses.replace(cfg.vision, objects=objects, random_colours=0))
     # Another seed than the training set's: other placements and arm configurations.
     shards = generate_dataset(ccfg, images * len(expand_objects(objects)), out, seed=cfg.seed + 1, progress=progress)
+    # One read of the stage for every object's images: they share the camera.
+    camera = load_task(cfg.scene).camera if cfg.vision.mask_unseen else None
     rows = []
     net.eval()
     # The shards come in object order, named <object index>_<name>_<first image>.
@@ -352,7 +357,7 @@ def check_objects(
                 label.append(z["labels"].reshape(-1, 6, 3))
         pred, label = np.concatenate(pred), np.concatenate(label)
         err = np.linalg.norm(pred - label, axis=-1)
-        seen = label_points_in_view(cfg, label.reshape(-1, 18)) if cfg.vision.mask_unseen else np.ones(err.shape, bool)
+        seen = label_points_in_view(cfg, label.reshape(-1, 18), camera) if camera else np.ones(err.shape, bool)
         centre = np.linalg.norm((pred[:, 3:] - label[:, 3:]).mean(axis=1)[:, :2], axis=-1)
         rows.append(
             {
