@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from wgps.policy.sstep import fit_policy_linearization, precision_weighted_loss
@@ -95,3 +96,36 @@ def test_sstep_trains_a_toy_policy_onto_the_targets(one_torch_thread):
     for name, p in policy.net.encoder.state_dict().items():
         assert torch.equal(p, untrained.net.encoder.state_dict()[name]), name
     assert np.allclose(policy.var, 1.0 / np.diag(prc.mean(axis=0)))
+
+
+def test_conv_lr_scale_sets_how_far_the_full_sstep_moves_the_conv_layers(one_torch_thread):
+    """Training the whole network, conv_lr_scale 0 keeps the conv layers as they were (the fully
+    connected layers still learn) and 0.1 moves them about a tenth as far as 1."""
+    from wgps.config import PolicyConfig
+    from wgps.policy.networks import PolicyNet
+    from wgps.policy.policy import GaussianPolicy
+
+    rng = np.random.default_rng(1)
+    B, size = 32, 40
+    images = rng.integers(0, 255, size=(B, size, size, 3), dtype=np.uint8)
+    x = rng.normal(size=(B, 32))
+    u = rng.normal(size=(B, 7))
+    prc = np.tile(np.eye(7), (B, 1, 1))
+
+    def moved(scale):
+        torch.manual_seed(0)
+        policy = GaussianPolicy(PolicyNet(size))
+        before = {k: v.clone() for k, v in policy.net.state_dict().items()}
+        cfg = PolicyConfig(full_sstep_iterations=5, batch_size=16, conv_lr_scale=scale)
+        policy.fit(images, x, u, prc, cfg, train_conv=True, rng=np.random.default_rng(0))
+        after = policy.net.state_dict()
+        conv = sum(float((after[k] - before[k]).abs().sum()) for k in before if k.startswith("encoder.conv"))
+        fc = sum(float((after[k] - before[k]).abs().sum()) for k in before if k.startswith("fc."))
+        return conv, fc
+
+    conv_0, fc_0 = moved(0.0)
+    conv_01, _ = moved(0.1)
+    conv_1, fc_1 = moved(1.0)
+    assert conv_0 == 0.0 and fc_0 > 0.0
+    assert 0.05 * conv_1 < conv_01 < 0.2 * conv_1
+    assert fc_0 == pytest.approx(fc_1, rel=0.5)  # the fully connected layers keep their rate

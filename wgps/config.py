@@ -325,6 +325,9 @@ class PolicyConfig:
     """Time steps per Adam step."""
     lr: Annotated[float, Range(gt=0)] = 1e-3
     """Adam learning rate."""
+    conv_lr_scale: Annotated[float, Range(ge=0, le=1)] = 1.0
+    """Learning rate of the conv layers (and the spatial softmax) relative to lr once the whole network
+    trains; below 1 the S-step fine-tunes the vision pre-training instead of retraining it; 0: they stay."""
     weight_decay: Annotated[float, Range(ge=0)] = 1e-4
     """L2 weight decay of Adam."""
     linearization_prior: Annotated[float, Range(ge=0)] = 1.0
