@@ -141,3 +141,26 @@ def test_checkpoints_name_project_parts_relative_to_the_project():
     assert _local(_portable(str(part))) == str(part)
     for kept in ("cylinder", "/elsewhere/part.stl"):  # catalogue names and a user's own files stay as given
         assert _portable(kept) == kept and _local(kept) == kept
+
+
+def test_pose_error_share_leaves_the_other_samples_exact():
+    """algorithm.pose_error_share = 0.5: about half of the samples observe an exact posture, the others
+    errors from the disc and the yaw range; a share of 1 draws the errors of the runs made before it."""
+    from types import SimpleNamespace
+
+    from wgps.algorithm import Algorithm
+    from wgps.config import AlgorithmConfig, WorldConfig
+
+    def draw(share):
+        a = AlgorithmConfig(pose_error_radius=0.03, pose_error_yaw=0.5, pose_error_share=share)
+        owner = SimpleNamespace(cfg=WorldConfig(algorithm=a), needs_images=True, pose_rng=np.random.default_rng(0))
+        return Algorithm.pose_errors(owner, 4000)
+
+    xy, yaw = draw(0.5)
+    exact = (np.linalg.norm(xy, axis=1) == 0) & (yaw == 0)
+    assert 0.45 < exact.mean() < 0.55
+    assert np.linalg.norm(xy[~exact], axis=1).max() <= 0.03 and np.abs(yaw[~exact]).max() <= 0.5
+    xy_all, yaw_all = draw(1.0)
+    assert np.array_equal(xy[~exact], xy_all[~exact]) and np.array_equal(yaw[~exact], yaw_all[~exact])
+    assert (np.linalg.norm(xy_all, axis=1) > 0).all()
+    assert draw(0.0) == (None, None)

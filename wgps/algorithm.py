@@ -272,13 +272,17 @@ class Algorithm:
     def pose_errors(self, n: int) -> tuple[np.ndarray | None, np.ndarray | None]:
         """Errors of the object pose given to the planner for ``n`` training samples: positions [n, 3] [m]
         uniform in a disc of ``algorithm.pose_error_radius``, yaws [n] [rad] uniform in
-        +-``algorithm.pose_error_yaw``; (None, None) when both are 0 or no policy observes them."""
+        +-``algorithm.pose_error_yaw``, both zero outside a random ``algorithm.pose_error_share`` of the
+        samples; (None, None) when the errors are off or no policy observes them."""
         a = self.cfg.algorithm
-        if not self.needs_images or (a.pose_error_radius == 0 and a.pose_error_yaw == 0):
+        if not self.needs_images or (a.pose_error_radius == 0 and a.pose_error_yaw == 0) or a.pose_error_share == 0:
             return None, None
         r = a.pose_error_radius * np.sqrt(self.pose_rng.uniform(0.0, 1.0, n))
         angle = self.pose_rng.uniform(0.0, 2 * np.pi, n)
         yaw = self.pose_rng.uniform(-a.pose_error_yaw, a.pose_error_yaw, n)
+        if a.pose_error_share < 1.0:  # drawn after the errors: a share of 1 keeps the runs made before it
+            exact = self.pose_rng.uniform(0.0, 1.0, n) >= a.pose_error_share
+            r[exact], yaw[exact] = 0.0, 0.0
         return np.stack([r * np.cos(angle), r * np.sin(angle), np.zeros(n)], axis=1), yaw
 
     def noise_seed(self, name: str, itr: int | None) -> tuple[int, ...]:

@@ -311,6 +311,9 @@ class AlgorithmConfig:
     per sample uniformly in a disc of this radius [m] (the cost and controllers keep the true one); 0: off."""
     pose_error_yaw: Annotated[float, Range(ge=0, le=3.1416)] = 0.0
     """MDGPS: and from the object yaw plus an error drawn uniformly in +-this [rad]; 0: off."""
+    pose_error_share: Annotated[float, Range(ge=0, le=1)] = 1.0
+    """MDGPS: share of the samples whose posture carries those errors; the others observe the true one, so
+    the policy can learn to follow the given posture where the image agrees with it (1: every sample)."""
 
 
 @dataclass
