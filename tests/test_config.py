@@ -192,15 +192,21 @@ def test_snapshot_drops_retired_keys_but_config_files_reject_them(tmp_path):
     assert not RETIRED_KEYS & set(dict(_leaves(WorldConfig)))
 
 
-def test_snapshot_without_a_newer_key_keeps_the_behaviour_it_was_made_with():
-    """vision.mask_unseen came in defaulting to true: a run or policy snapshot from before it trained its
-    vision net without the mask, so loading it (evaluate, resume) must say false; a new snapshot keeps its own."""
-    new = to_dict(WorldConfig())
-    assert new["vision"]["mask_unseen"] is True and from_snapshot(WorldConfig, new) == WorldConfig()
-    old = {**new, "vision": {k: v for k, v in new["vision"].items() if k != "mask_unseen"}}
-    assert from_snapshot(WorldConfig, old).vision.mask_unseen is False
-    assert "mask_unseen" not in old["vision"]  # the snapshot itself is left as it is
+def test_snapshot_without_a_newer_key_keeps_the_behaviour_it_was_made_with(monkeypatch):
+    """A key added with a default other than the behaviour before it (config.EARLIER_VALUES): a run or
+    policy snapshot from before it lacks the key, so loading it (evaluate, resume) must give the earlier
+    value, while a new snapshot keeps its own."""
+    import wgps.config
+
     assert set(EARLIER_VALUES) <= set(dict(_leaves(WorldConfig)))
+    monkeypatch.setattr(wgps.config, "EARLIER_VALUES", {**EARLIER_VALUES, "policy.conv_lr_scale": 0.5})
+    new = to_dict(WorldConfig())
+    assert from_snapshot(WorldConfig, new) == WorldConfig()
+    old = {**new, "policy": {k: v for k, v in new["policy"].items() if k != "conv_lr_scale"}}
+    assert from_snapshot(WorldConfig, old).policy.conv_lr_scale == 0.5
+    assert "conv_lr_scale" not in old["policy"]  # the snapshot itself is left as it is
+    old_vision = {**new, "vision": {k: v for k, v in new["vision"].items() if k != "mask_unseen"}}
+    assert from_snapshot(WorldConfig, old_vision).vision.mask_unseen is False  # made before the mask
 
 
 def test_config_imports_only_errors_from_wgps():

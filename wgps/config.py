@@ -362,11 +362,11 @@ class VisionConfig:
     """Images per Adam step."""
     lr: Annotated[float, Range(gt=0)] = 2e-3
     """Adam's initial learning rate (decayed to 0 on a cosine over the epochs)."""
-    mask_unseen: bool = True
+    mask_unseen: bool = False
     """Label points outside the camera's image (42% of the gripper's, high above the object) add nothing to the
-    loss or the held-out errors: the net cannot see them, and the policy knows its arm from q (measured over
-    3 seeds of the all-primitives set: novel objects 133 -> 159 of 180 grasps, primitives 170 -> 162; one
-    cylinder_cube training collapsed on it, 103 -> 50 of 120: results/vision_mask)."""
+    loss or the held-out errors: the net cannot see them, and the policy knows its arm from q. Its effect
+    depends on the training set (results/vision_mask, 3 seeds each, paired): all primitives better (novel
+    objects 133 -> 159 of 180 grasps), cylinder_cube worse (292 -> 221 of 360); on in mdgps_primitives.toml."""
     precision: Literal["auto", "bf16", "fp32"] = "fp32"
     """Number format of the conv layers while training; "auto" is bf16 where the CPU has it natively (2-4x
     faster there, but its net placed the grasp centres up to 1.2 cm worse: fp32 by default)."""
