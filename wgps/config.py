@@ -313,7 +313,8 @@ class AlgorithmConfig:
     """MDGPS: and from the object yaw plus an error drawn uniformly in +-this [rad]; 0: off."""
     pose_error_share: Annotated[float, Range(ge=0, le=1)] = 1.0
     """MDGPS: share of the samples whose posture carries those errors; the others observe the true one, so
-    the policy can learn to follow the given posture where the image agrees with it (1: every sample)."""
+    the policy might learn to follow the given posture where the image agrees with it (1: every sample).
+    Measured at 0.5 on two seeds of the all-primitives set: worse (150 against 201 of 240 trials)."""
 
 
 @dataclass
@@ -330,7 +331,8 @@ class PolicyConfig:
     """Adam learning rate."""
     conv_lr_scale: Annotated[float, Range(ge=0, le=1)] = 1.0
     """Learning rate of the conv layers (and the spatial softmax) relative to lr once the whole network
-    trains; below 1 the S-step fine-tunes the vision pre-training instead of retraining it; 0: they stay."""
+    trains; below 1 the S-step fine-tunes the vision pre-training instead of retraining it; 0: they stay.
+    Measured at 0.1 on seed 1 of two sets: no change shown (75 against 70, 102 against 97 of 120 trials)."""
     weight_decay: Annotated[float, Range(ge=0)] = 1e-4
     """L2 weight decay of Adam."""
     linearization_prior: Annotated[float, Range(ge=0)] = 1.0
