@@ -9,7 +9,6 @@ from pathlib import Path
 import pytest
 
 from wgps.config import (
-    EARLIER_VALUES,
     RETIRED_KEYS,
     ConfigError,
     Range,
@@ -192,21 +191,14 @@ def test_snapshot_drops_retired_keys_but_config_files_reject_them(tmp_path):
     assert not RETIRED_KEYS & set(dict(_leaves(WorldConfig)))
 
 
-def test_snapshot_without_a_newer_key_keeps_the_behaviour_it_was_made_with(monkeypatch):
-    """A key added with a default other than the behaviour before it (config.EARLIER_VALUES): a run or
-    policy snapshot from before it lacks the key, so loading it (evaluate, resume) must give the earlier
-    value, while a new snapshot keeps its own."""
-    import wgps.config
-
-    assert set(EARLIER_VALUES) <= set(dict(_leaves(WorldConfig)))
-    monkeypatch.setattr(wgps.config, "EARLIER_VALUES", {**EARLIER_VALUES, "policy.conv_lr_scale": 0.5})
+def test_snapshot_without_a_newer_key_keeps_the_behaviour_it_was_made_with():
+    """A snapshot from before vision.mask_unseen (it lacks the key) trained its vision net without the mask:
+    loading it (evaluate, resume) must say false, so the key's default must stay the earlier behaviour."""
     new = to_dict(WorldConfig())
     assert from_snapshot(WorldConfig, new) == WorldConfig()
-    old = {**new, "policy": {k: v for k, v in new["policy"].items() if k != "conv_lr_scale"}}
-    assert from_snapshot(WorldConfig, old).policy.conv_lr_scale == 0.5
-    assert "conv_lr_scale" not in old["policy"]  # the snapshot itself is left as it is
-    old_vision = {**new, "vision": {k: v for k, v in new["vision"].items() if k != "mask_unseen"}}
-    assert from_snapshot(WorldConfig, old_vision).vision.mask_unseen is False  # made before the mask
+    old = {**new, "vision": {k: v for k, v in new["vision"].items() if k != "mask_unseen"}}
+    assert from_snapshot(WorldConfig, old).vision.mask_unseen is False
+    assert "mask_unseen" not in old["vision"]  # the snapshot itself is left as it is
 
 
 def test_config_imports_only_errors_from_wgps():

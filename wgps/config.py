@@ -521,9 +521,6 @@ T = typing.TypeVar("T")
 #: ``policy.pt``'s "config"). :func:`from_snapshot` drops them; a TOML file or an override that
 #: sets one is still rejected, since it would silently have no effect.
 RETIRED_KEYS = frozenset({"algorithm.eval_rollouts"})
-#: Keys added with a default other than the behaviour before them: a snapshot written before a key existed
-#: (it lacks the key) gets the value that reproduces its run, not today's default.
-EARLIER_VALUES = {"vision.mask_unseen": False}
 
 
 @functools.cache
@@ -644,20 +641,10 @@ def _without_retired(data: dict, where: str = "") -> dict:
     }
 
 
-def _with_earlier_values(data: dict) -> dict:
-    data = dict(data)
-    for dotted, value in EARLIER_VALUES.items():
-        section, key = dotted.split(".")
-        if isinstance(data.get(section), dict) and key not in data[section]:
-            data[section] = {**data[section], key: value}
-    return data
-
-
 def from_snapshot(cls: type[T], data: dict) -> T:
     """Build ``cls`` from a saved config snapshot (:func:`to_dict` of an older version): as :func:`from_dict`,
-    but the :data:`RETIRED_KEYS` it may hold are dropped and the :data:`EARLIER_VALUES` it lacks are filled in.
-    ``data`` is left as it is."""
-    return from_dict(cls, _with_earlier_values(_without_retired(data)))
+    but the :data:`RETIRED_KEYS` it may hold are dropped. ``data`` is left as it is."""
+    return from_dict(cls, _without_retired(data))
 
 
 def with_object(cfg, name: str):

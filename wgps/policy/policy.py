@@ -101,17 +101,11 @@ class GaussianPolicy(Controller):
         prc = torch.as_tensor(precision / scale, dtype=torch.float32)
         target = torch.as_tensor(u_target, dtype=torch.float32)
         state = torch.as_tensor(x, dtype=torch.float32)
-        if not train_conv:
-            params = list(net.fc.parameters())
-        elif cfg.conv_lr_scale == 1.0:
-            params = list(net.parameters())
-        else:
+        params = [{"params": list(net.fc.parameters())}]
+        if train_conv:
             # Adam moves every weight by about lr per step whatever its gradient: at lr 1e-3 three S-steps
-            # changed the pre-trained conv weights by 30-70% of their size.
-            params = [
-                {"params": list(net.encoder.parameters()), "lr": cfg.lr * cfg.conv_lr_scale},
-                {"params": list(net.fc.parameters())},
-            ]
+            # changed the pre-trained conv weights by 27-68% of their size.
+            params.insert(0, {"params": list(net.encoder.parameters()), "lr": cfg.lr * cfg.conv_lr_scale})
         opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         if train_conv:
             features = None
