@@ -129,3 +129,42 @@ def test_conv_lr_scale_sets_how_far_the_full_sstep_moves_the_conv_layers(one_tor
     assert conv_0 == 0.0 and fc_0 > 0.0
     assert 0.05 * conv_1 < conv_01 < 0.2 * conv_1
     assert fc_0 == pytest.approx(fc_1, rel=0.5)  # the fully connected layers keep their rate
+
+
+def test_linear_skip_starts_as_the_plain_net_and_learns_a_linear_target(one_torch_thread, tmp_path):
+    """policy.linear_skip: zero at the start (the same actions as the plain net of that seed), trained by the
+    frozen-conv S-step, and on torques linear in the state it fits them better than the plain net does in
+    the same steps; mean_policy and policy.pt keep it."""
+    from wgps.config import WorldConfig, to_dict
+    from wgps.policy.networks import PolicyNet
+    from wgps.policy.policy import GaussianPolicy, load_policy, mean_policy, save_policy
+
+    rng = np.random.default_rng(3)
+    B, size = 100, 40
+    images = rng.integers(0, 255, size=(B, size, size, 3), dtype=np.uint8)
+    x = rng.normal(size=(B, 32))
+    u = x @ (0.5 * rng.normal(size=(7, 32))).T + 1.0
+    prc = np.tile(np.eye(7), (B, 1, 1))
+    cfg = WorldConfig()
+    cfg.policy.sstep_iterations, cfg.policy.lr = 100, 1e-2
+    cfg.policy.linear_skip = True
+    cfg.camera.height = cfg.camera.width = size
+
+    fits, untrained = {}, {}
+    for skip in (False, True):
+        torch.manual_seed(0)
+        policy = GaussianPolicy(PolicyNet(size, linear_skip=skip))
+        fits[skip], untrained[skip] = policy, policy.mean_actions(images, x)
+        policy.fit(images, x, u, prc, cfg.policy, train_conv=False, rng=np.random.default_rng(0))
+    assert np.array_equal(untrained[True], untrained[False])
+    assert float(fits[True].net.skip.weight.detach().abs().sum()) > 0.0
+
+    def loss(policy):
+        return float(((policy.mean_actions(images, x) - u) ** 2).sum(axis=1).mean())
+
+    assert loss(fits[True]) < 0.75 * loss(fits[False])  # measured: 0.076 against 0.162
+    averaged = mean_policy([fits[True].state_dict()] * 2, size)
+    assert np.allclose(averaged.mean_actions(images, x), fits[True].mean_actions(images, x), atol=1e-6)
+    save_policy(tmp_path / "policy.pt", fits[True], to_dict(cfg), "test")
+    loaded, _ = load_policy(tmp_path)
+    assert np.array_equal(loaded.mean_actions(images, x), fits[True].mean_actions(images, x))

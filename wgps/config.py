@@ -335,6 +335,9 @@ class PolicyConfig:
     Measured at 0.1 on seed 1 of two sets: no change shown (75 against 70, 102 against 97 of 120 trials)."""
     weight_decay: Annotated[float, Range(ge=0)] = 1e-4
     """L2 weight decay of Adam."""
+    linear_skip: bool = False
+    """Add a linear map of the observed state (q, qdot, eef terms) straight to the torques, beside the FC
+    layers, so the grasping posture can steer without going through the image's features."""
     linearization_prior: Annotated[float, Range(ge=0)] = 1.0
     """Weight [samples] of the pooled regression prior in the policy's linear-Gaussian fit."""
     average_iterations: Annotated[int, Range(ge=1)] = 1

@@ -72,7 +72,7 @@ class MDGPSAlgorithm(Algorithm):
     ):
         super().__init__(cfg, rng=rng, progress=progress, pool=pool)
         torch.manual_seed(cfg.seed)
-        net = PolicyNet(cfg.camera.height)
+        net = PolicyNet(cfg.camera.height, linear_skip=cfg.policy.linear_skip)
         if vision_encoder_state is not None:
             net.encoder.load_state_dict(vision_encoder_state)
         self.policy = GaussianPolicy(net)

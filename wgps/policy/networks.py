@@ -4,7 +4,7 @@
   predicting the gripper's and the object's 3 points each (18 numbers).
 - :class:`PolicyNet`: image -> feature points (64 = 2 x 32), concatenated with the robot state
   (q, qdot: 14) and the grasping-posture terms (eef point errors and velocities: 18) -> 2 fully
-  connected layers of 40 units -> 7 joint torques.
+  connected layers of 40 units -> 7 joint torques; optionally plus a linear map of the state alone.
 """
 
 from __future__ import annotations
@@ -84,9 +84,21 @@ class VisionNet(nn.Module):
 
 
 class PolicyNet(nn.Module):
-    """image + robot state (14) + grasping-posture terms (18) -> 2 x 40 FC -> 7 torques [N m]."""
+    """image + robot state (14) + grasping-posture terms (18) -> 2 x 40 FC -> 7 torques [N m].
 
-    def __init__(self, image_size: int = 150, state_dim: int = 32, hidden: int = 40, action_dim: int = 7):
+    ``linear_skip`` adds a linear map of the (normalised) state alone to the torques, zero at the start:
+    the controllers it imitates are linear in the state (u = K x + k), so the posture terms can steer
+    the arm without passing the layers where the image's features enter.
+    """
+
+    def __init__(
+        self,
+        image_size: int = 150,
+        state_dim: int = 32,
+        hidden: int = 40,
+        action_dim: int = 7,
+        linear_skip: bool = False,
+    ):
         super().__init__()
         self.encoder = ConvEncoder(image_size)
         self.fc = nn.Sequential(
@@ -96,16 +108,26 @@ class PolicyNet(nn.Module):
             nn.ReLU(),
             nn.Linear(hidden, action_dim),
         )
+        self.skip: nn.Linear | None = None
+        if linear_skip:
+            self.skip = nn.Linear(state_dim, action_dim)
+            nn.init.zeros_(self.skip.weight)
+            nn.init.zeros_(self.skip.bias)
         self.register_buffer("obs_mean", torch.zeros(state_dim))
         self.register_buffer("obs_std", torch.ones(state_dim))
 
     def forward(self, image: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        features = self.encoder(image)
-        return self.fc(torch.cat([features, (state - self.obs_mean) / self.obs_std], dim=-1))
+        return self.forward_features(self.encoder(image), state)
 
     def forward_features(self, features: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        """The fully connected part on precomputed feature points (conv layers frozen)."""
-        return self.fc(torch.cat([features, (state - self.obs_mean) / self.obs_std], dim=-1))
+        """The layers after the conv layers, on their feature points [B, 64] (precomputed when frozen)."""
+        s = (state - self.obs_mean) / self.obs_std
+        u = self.fc(torch.cat([features, s], dim=-1))
+        return u if self.skip is None else u + self.skip(s)
+
+    def head_parameters(self) -> list[nn.Parameter]:
+        """The parameters after the conv layers (what a frozen-conv S-step trains)."""
+        return [*self.fc.parameters(), *([] if self.skip is None else self.skip.parameters())]
 
 
 def images_to_tensor(images) -> torch.Tensor:

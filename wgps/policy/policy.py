@@ -101,7 +101,7 @@ class GaussianPolicy(Controller):
         prc = torch.as_tensor(precision / scale, dtype=torch.float32)
         target = torch.as_tensor(u_target, dtype=torch.float32)
         state = torch.as_tensor(x, dtype=torch.float32)
-        params = [{"params": list(net.fc.parameters())}]
+        params = [{"params": net.head_parameters()}]
         if train_conv:
             # Adam moves every weight by about lr per step whatever its gradient: at lr 1e-3 three S-steps
             # changed the pre-trained conv weights by 27-68% of their size.
@@ -146,7 +146,7 @@ def mean_policy(states: list[dict], image_height: int) -> GaussianPolicy:
     last one's variance and observation normalisation."""
     nets = [s["net"] for s in states]
     mean = {k: torch.stack([n[k] for n in nets]).mean(0) if v.is_floating_point() else v for k, v in nets[-1].items()}
-    policy = GaussianPolicy(PolicyNet(image_height))
+    policy = GaussianPolicy(PolicyNet(image_height, linear_skip="skip.weight" in mean))
     policy.load_state_dict({**states[-1], "net": mean})
     return policy
 
@@ -194,7 +194,7 @@ def load_policy(path: Path) -> tuple[GaussianPolicy, WorldConfig]:
     try:
         saved = torch.load(path, map_location="cpu", weights_only=False)
         cfg = from_snapshot(WorldConfig, saved["config"])
-        policy = GaussianPolicy(PolicyNet(cfg.camera.height))
+        policy = GaussianPolicy(PolicyNet(cfg.camera.height, linear_skip=cfg.policy.linear_skip))
         policy.load_state_dict(saved["policy"])
         policy.camera = saved.get("camera")
     except ConfigError:
