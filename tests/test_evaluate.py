@@ -34,6 +34,32 @@ def test_wilson_interval():
     assert wilson(0, 5)[0] == 0.0 and wilson(5, 5)[1] == 1.0
 
 
+def test_paired_trials_tool_pairs_trials_and_tests_the_discordant_ones(tmp_path):
+    """tools/paired_trials.py pairs two evaluations by (object, trial) at one pose error and gives the
+    exact sign test: 10 gained and 0 lost is p = 2 / 2**10."""
+    header = "variant,object,pose_error_m,trial,success\n"
+    before = header + "".join(f"a,cyl,,{i},{i >= 10}\n" for i in range(20)) + "a,cyl,0.03,0,False\n"
+    after = header + "".join(f"b,cyl,,{i},True\n" for i in range(20)) + "b,cyl,0.03,0,True\n"
+    (tmp_path / "before.csv").write_text(before)
+    (tmp_path / "after.csv").write_text(after)
+    r = subprocess.run(
+        [sys.executable, "tools/paired_trials.py", str(tmp_path / "before.csv"), str(tmp_path / "after.csv")],
+        cwd=PROJECT_ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "| cyl | 10/20 | 20/20 | 10 | 0 |" in r.stdout
+    assert "over 10 discordant pairs: p = 0.00195" in r.stdout
+    r = subprocess.run(
+        [sys.executable, "tools/paired_trials.py", str(tmp_path / "before.csv"), str(tmp_path / "nowhere.csv")],
+        cwd=PROJECT_ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode != 0 and "no trials file at" in r.stderr and "Traceback" not in r.stderr
+
+
 # -- the cell cache ----------------------------------------------------------------------------------
 
 
