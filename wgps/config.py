@@ -337,7 +337,8 @@ class PolicyConfig:
     """L2 weight decay of Adam."""
     linear_skip: bool = False
     """Add a linear map of the observed state (q, qdot, eef terms) straight to the torques, beside the FC
-    layers, so the grasping posture can steer without going through the image's features."""
+    layers, so the grasping posture can steer without going through the image's features. Measured on two
+    trainings of the all-primitives set: no gain shown (192 against 201 of 240 trials on the six objects)."""
     linearization_prior: Annotated[float, Range(ge=0)] = 1.0
     """Weight [samples] of the pooled regression prior in the policy's linear-Gaussian fit."""
     average_iterations: Annotated[int, Range(ge=1)] = 1
