@@ -168,3 +168,39 @@ def test_linear_skip_starts_as_the_plain_net_and_learns_a_linear_target(one_torc
     save_policy(tmp_path / "policy.pt", fits[True], to_dict(cfg), "test")
     loaded, _ = load_policy(tmp_path)
     assert np.array_equal(loaded.mean_actions(images, x), fits[True].mean_actions(images, x))
+
+
+def test_feature_dropout_hides_whole_points_behind_their_batch_mean(one_torch_thread):
+    """policy.feature_dropout: a dropped point loses its x and y together and takes the batch's mean
+    there; about a share p of the points go; the S-step with it still fits the toy targets."""
+    from wgps.config import WorldConfig
+    from wgps.policy.networks import PolicyNet
+    from wgps.policy.policy import GaussianPolicy, drop_feature_points
+
+    rng = np.random.default_rng(0)
+    f = torch.as_tensor(rng.normal(size=(400, 64)), dtype=torch.float32)
+    out = drop_feature_points(f, 0.3, np.random.default_rng(1))
+    changed = (out != f).reshape(400, 32, 2)
+    assert torch.equal(changed[..., 0], changed[..., 1])
+    assert 0.25 < float(changed[..., 0].float().mean()) < 0.35
+    mean = f.mean(dim=0).expand(400, 64)
+    assert torch.equal(out[out != f], mean[out != f])
+
+    B, size = 100, 40
+    images = rng.integers(0, 255, size=(B, size, size, 3), dtype=np.uint8)
+    x = rng.normal(size=(B, 32))
+    u = x @ (0.5 * rng.normal(size=(7, 32))).T + 1.0
+    prc = np.tile(np.eye(7), (B, 1, 1))
+    cfg = WorldConfig()
+    cfg.policy.sstep_iterations, cfg.policy.lr = 100, 1e-2
+    cfg.camera.height = cfg.camera.width = size
+    losses = {}
+    for p in (0.0, 0.3):
+        cfg.policy.feature_dropout = p
+        torch.manual_seed(0)
+        policy = GaussianPolicy(PolicyNet(size))
+        before = float(((policy.mean_actions(images, x) - u) ** 2).sum(axis=1).mean())
+        policy.fit(images, x, u, prc, cfg.policy, train_conv=False, rng=np.random.default_rng(0))
+        losses[p] = float(((policy.mean_actions(images, x) - u) ** 2).sum(axis=1).mean())
+    assert losses[0.3] != losses[0.0]
+    assert losses[0.3] < 0.5 * before

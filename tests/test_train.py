@@ -381,6 +381,35 @@ def test_sstep_replay_resumes_exactly_and_changes_the_policy(tmp_path):
 
 
 @pytest.mark.slow
+def test_feature_dropout_resumes_exactly_and_changes_the_policy(tmp_path):
+    """policy.feature_dropout draws its masks from the run's generator, so a resumed run through a
+    frozen and a full S-step equals an uninterrupted one; the S-step's loss differs from the plain run's."""
+    args = tiny_mdgps(tmp_path / "vision")  # a frozen, then a full S-step
+    keys = ("mean_cost", "final_eef_distance_m", "kl", "sstep_loss", "conv_trained")
+    full, _ = _resume_equals_uninterrupted(tmp_path, [*args, "--policy.feature_dropout", "0.3"], keys)
+    assert [r[-1] for r in _rows(full, keys)] == ["False", "True"]
+    plain = tmp_path / "plain"
+    assert run("--out", str(plain), *args).returncode == 0
+    loss = [float(v) for (v,) in _rows(full, ("sstep_loss",))]
+    loss_plain = [float(v) for (v,) in _rows(plain, ("sstep_loss",))]
+    assert all(abs(a - b) > 1e-6 * abs(b) for a, b in zip(loss, loss_plain))
+
+
+def test_learner_threads_follow_omp_num_threads(monkeypatch):
+    """Two jobs at once set OMP_NUM_THREADS=1 so their torch threads do not fight over the cores."""
+    import os
+
+    from wgps.workers import learner_threads
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    assert learner_threads() == 1
+    monkeypatch.delenv("OMP_NUM_THREADS")
+    assert learner_threads() == max(1, os.cpu_count() or 1)
+    monkeypatch.setenv("OMP_NUM_THREADS", "many")
+    assert learner_threads() == max(1, os.cpu_count() or 1)
+
+
+@pytest.mark.slow
 def test_two_ray_workers_give_the_numbers_of_one(tmp_path):
     """Two objects (a job each, so each of two Ray actors runs one) train to the same metrics and
     final controllers as the same run in this process: a job's noise comes from its own seed."""

@@ -339,6 +339,9 @@ class PolicyConfig:
     """Add a linear map of the observed state (q, qdot, eef terms) straight to the torques, beside the FC
     layers, so the grasping posture can steer without going through the image's features. Measured on two
     trainings of the all-primitives set: no gain shown (192 against 201 of 240 trials on the six objects)."""
+    feature_dropout: Annotated[float, Range(ge=0, lt=1)] = 0.0
+    """Probability that the S-step hides a feature point of a sample (replaced by its batch mean), so no
+    single image feature can carry a shape's target; 0: every point, every step."""
     linearization_prior: Annotated[float, Range(ge=0)] = 1.0
     """Weight [samples] of the pooled regression prior in the policy's linear-Gaussian fit."""
     average_iterations: Annotated[int, Range(ge=1)] = 1

@@ -23,7 +23,6 @@ import csv
 import dataclasses
 import io
 import json
-import os
 import pickle
 import sys
 import time
@@ -42,7 +41,7 @@ from wgps.dynamics import KINDS
 from wgps.errors import WgpsError, cli_main
 from wgps.files import atomic_write, code_version, fault_point, writable_folder
 from wgps.policy.policy import save_policy
-from wgps.workers import default_workers
+from wgps.workers import default_workers, learner_threads
 
 DEFAULT_CONFIG = "configs/mdgps_cylinder.toml"
 
@@ -224,7 +223,7 @@ def make_algorithm(cfg: WorldConfig, progress: bool = True, pool=None):
         from wgps.mdgps import MDGPSAlgorithm
         from wgps.policy.vision import pretrained_vision
 
-        torch.set_num_threads(max(1, os.cpu_count() or 1))
+        torch.set_num_threads(learner_threads())
         vision, vision_metrics, setup_seconds = pretrained_vision(cfg, progress=progress)
         print(
             f"vision net: held-out error gripper {vision_metrics['test_gripper_error_cm']:.2f} cm, "

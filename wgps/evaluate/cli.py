@@ -50,7 +50,7 @@ from wgps.evaluate.cache import BLANKED, CellCache, ObjectTrials, file_digest
 from wgps.evaluate.reports import write_diagnostics, write_robustness, write_success_table
 from wgps.files import writable_folder
 from wgps.policy.policy import camera_mismatch, load_policy, policy_file
-from wgps.workers import Pool, default_workers
+from wgps.workers import Pool, default_workers, learner_threads
 
 
 def _label(run: Path) -> str:
@@ -188,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
 
     used: set[str] = set()
     labels = {obj: output_stem(obj, used) for obj in objects}
-    torch.set_num_threads(2)
+    torch.set_num_threads(learner_threads())
     rng = np.random.default_rng(args.seed)
     conditions = random_conditions(args.trials, args.spread, rng)
     # (name, controller, digest of what it is): the digest keys the cache

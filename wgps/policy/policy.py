@@ -115,10 +115,10 @@ class GaussianPolicy(Controller):
         losses = []
         for _ in range(steps):
             idx = rng.integers(0, len(x), min(cfg.batch_size, len(x)))
-            if train_conv:
-                pred = net(images_to_tensor(images[idx]), state[idx])
-            else:
-                pred = net.forward_features(features[idx], state[idx])
+            f = net.encoder(images_to_tensor(images[idx])) if train_conv else features[idx]
+            if cfg.feature_dropout > 0:
+                f = drop_feature_points(f, cfg.feature_dropout, rng)
+            pred = net.forward_features(f, state[idx])
             loss = precision_weighted_loss(pred, target[idx], prc[idx])
             opt.zero_grad()
             loss.backward()
@@ -139,6 +139,16 @@ class GaussianPolicy(Controller):
         self.net.load_state_dict(s["net"])
         self.var = s["var"].copy()
         self.normalised = s["normalised"]
+
+
+def drop_feature_points(features: torch.Tensor, p: float, rng: np.random.Generator) -> torch.Tensor:
+    """Feature points [B, 64] (x, y of 32 points) with each point, in each row with probability ``p``,
+    replaced by its mean over the batch: a dropped point says nothing about this image, and the kept
+    ones keep their scale, so the net acting on every point needs no rescaling (unlike zeroing, which
+    would put the point at the image's centre)."""
+    B, n = features.shape
+    drop = torch.as_tensor(rng.random((B, n // 2)) < p).repeat_interleave(2, dim=1)
+    return torch.where(drop, features.mean(dim=0, keepdim=True).expand(B, n), features)
 
 
 def mean_policy(states: list[dict], image_height: int) -> GaussianPolicy:

@@ -399,7 +399,9 @@ def main(argv: list[str] | None = None) -> int:
             overrides.append(f"vision.{key}={flag}")
     import torch
 
-    torch.set_num_threads(2)
+    from wgps.workers import learner_threads
+
+    torch.set_num_threads(learner_threads())
     if args.seed is not None:
         overrides.append(f"seed={args.seed}")
     cfg = load_config(WorldConfig, args.config, overrides)
