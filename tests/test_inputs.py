@@ -298,6 +298,9 @@ def test_stage_messages_name_value_and_place(tmp_path):
     assert scene_stage.validate_stage(scene_stage._open_stage(f0)) == [
         "camera /World/Camera.focalLength = 0.0: must be a finite number > 0 [mm]"
     ]
+    tiny = _bad_stage(tmp_path, "f_tiny.usda", FOCAL, "focalLength = 1e-30")  # found by the stage fuzz test
+    [problem] = scene_stage.validate_stage(scene_stage._open_stage(tiny))
+    assert problem.startswith("camera /World/Camera: vertical field of view 180 degrees") and "under 170" in problem
     syntax = _bad_stage(tmp_path, "syntax.usda", 'def Xform "Robot"', 'def Xform "Robot" oops')
     line = syntax.read_text().splitlines().index('    def Xform "Robot" oops') + 1
     with pytest.raises(scene_stage.SceneError, match=rf"syntax\.usda, line {line}, column \d+: Expected }}"):

@@ -21,6 +21,9 @@ from wgps.scene import objects
 
 OBJECT_PRIM = "/World/Object"
 ROBOT_PRIM = "/World/Robot"
+#: The widest vertical field of view a task camera may have [deg]: towards 180 a perspective image
+#: degenerates (a focal length near zero), and the renderer's projection with it.
+MAX_VERTICAL_FOV_DEG = 170.0
 
 
 class SceneError(WgpsError):
@@ -187,6 +190,14 @@ def _camera_problems(prim) -> list[str]:
         values[name], problem = _positive(prim, name, "mm")
         if problem:
             problems.append(f"camera {problem}")
+    if values["focalLength"] and values["verticalAperture"]:
+        fov_deg = math.degrees(2.0 * math.atan(0.5 * values["verticalAperture"] / values["focalLength"]))
+        if not fov_deg < MAX_VERTICAL_FOV_DEG:
+            problems.append(
+                f"camera {path}: vertical field of view {fov_deg:.4g} degrees (from verticalAperture "
+                f"{values['verticalAperture']:.4g} mm over focalLength {values['focalLength']:.4g} mm); a "
+                f"perspective view needs under {MAX_VERTICAL_FOV_DEG:g}"
+            )
     clip = cam.GetClippingRangeAttr().Get()
     near, far = (tuple(clip) + (None, None))[:2] if clip is not None else (None, None)
     if not (
