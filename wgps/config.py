@@ -341,7 +341,8 @@ class PolicyConfig:
     trainings of the all-primitives set: no gain shown (192 against 201 of 240 trials on the six objects)."""
     feature_dropout: Annotated[float, Range(ge=0, lt=1)] = 0.0
     """Probability that the S-step hides a feature point of a sample (replaced by its batch mean), so no
-    single image feature can carry a shape's target; 0: every point, every step."""
+    single image feature can carry a shape's target; 0: every point, every step. Measured at 0.25 on two
+    trainings of the all-primitives set: worse (160 against 201 of 240 trials); it fit the controllers 3x worse."""
     linearization_prior: Annotated[float, Range(ge=0)] = 1.0
     """Weight [samples] of the pooled regression prior in the policy's linear-Gaussian fit."""
     average_iterations: Annotated[int, Range(ge=1)] = 1
