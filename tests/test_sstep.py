@@ -60,6 +60,29 @@ def test_policy_linearization_covariance_adds_what_the_linear_fit_misses():
         assert np.trace(extra[t]) > 0.1
 
 
+def _linear_targets(rng: np.random.Generator, B: int, size: int):
+    """Random uint8 images [B, size, size, 3], states x [B, 32] and torques u [B, 7] linear in x."""
+    images = rng.integers(0, 255, size=(B, size, size, 3), dtype=np.uint8)
+    x = rng.normal(size=(B, 32))
+    u = x @ (0.5 * rng.normal(size=(7, 32))).T + 1.0
+    return images, x, u
+
+
+def _frozen_sstep_config(size: int):
+    """A config whose frozen-conv S-step fits the toy targets in 100 steps, on size x size images."""
+    from wgps.config import WorldConfig
+
+    cfg = WorldConfig()
+    cfg.policy.sstep_iterations, cfg.policy.lr = 100, 1e-2
+    cfg.camera.height = cfg.camera.width = size
+    return cfg
+
+
+def _squared_error(policy, images, x, u) -> float:
+    """Mean over samples of the squared torque error of the policy's mean action [N^2 m^2]."""
+    return float(((policy.mean_actions(images, x) - u) ** 2).sum(axis=1).mean())
+
+
 def test_sstep_trains_a_toy_policy_onto_the_targets(one_torch_thread):
     """The S-step regression (fully connected part, conv frozen) fits torques that are a linear
     function of the state far better than the untrained network or the best constant."""
@@ -69,9 +92,7 @@ def test_sstep_trains_a_toy_policy_onto_the_targets(one_torch_thread):
 
     rng = np.random.default_rng(0)
     B, size = 100, 40  # small images keep the conv layers cheap
-    images = rng.integers(0, 255, size=(B, size, size, 3), dtype=np.uint8)
-    x = rng.normal(size=(B, 32))
-    u = x @ (0.5 * rng.normal(size=(7, 32))).T + 1.0
+    images, x, u = _linear_targets(rng, B, size)
     A = 0.3 * rng.normal(size=(B, 7, 7))
     prc = A @ A.transpose(0, 2, 1) + np.eye(7)
 
@@ -135,20 +156,15 @@ def test_linear_skip_starts_as_the_plain_net_and_learns_a_linear_target(one_torc
     """policy.linear_skip: zero at the start (the same actions as the plain net of that seed), trained by the
     frozen-conv S-step, and on torques linear in the state it fits them better than the plain net does in
     the same steps; mean_policy and policy.pt keep it."""
-    from wgps.config import WorldConfig, to_dict
+    from wgps.config import to_dict
     from wgps.policy.networks import PolicyNet
     from wgps.policy.policy import GaussianPolicy, load_policy, mean_policy, save_policy
 
-    rng = np.random.default_rng(3)
     B, size = 100, 40
-    images = rng.integers(0, 255, size=(B, size, size, 3), dtype=np.uint8)
-    x = rng.normal(size=(B, 32))
-    u = x @ (0.5 * rng.normal(size=(7, 32))).T + 1.0
+    images, x, u = _linear_targets(np.random.default_rng(3), B, size)
     prc = np.tile(np.eye(7), (B, 1, 1))
-    cfg = WorldConfig()
-    cfg.policy.sstep_iterations, cfg.policy.lr = 100, 1e-2
+    cfg = _frozen_sstep_config(size)
     cfg.policy.linear_skip = True
-    cfg.camera.height = cfg.camera.width = size
 
     fits, untrained = {}, {}
     for skip in (False, True):
@@ -158,11 +174,8 @@ def test_linear_skip_starts_as_the_plain_net_and_learns_a_linear_target(one_torc
         policy.fit(images, x, u, prc, cfg.policy, train_conv=False, rng=np.random.default_rng(0))
     assert np.array_equal(untrained[True], untrained[False])
     assert float(fits[True].net.skip.weight.detach().abs().sum()) > 0.0
-
-    def loss(policy):
-        return float(((policy.mean_actions(images, x) - u) ** 2).sum(axis=1).mean())
-
-    assert loss(fits[True]) < 0.75 * loss(fits[False])  # measured: 0.076 against 0.162
+    # measured: 0.076 against 0.162
+    assert _squared_error(fits[True], images, x, u) < 0.75 * _squared_error(fits[False], images, x, u)
     averaged = mean_policy([fits[True].state_dict()] * 2, size)
     assert np.allclose(averaged.mean_actions(images, x), fits[True].mean_actions(images, x), atol=1e-6)
     save_policy(tmp_path / "policy.pt", fits[True], to_dict(cfg), "test")
@@ -173,7 +186,6 @@ def test_linear_skip_starts_as_the_plain_net_and_learns_a_linear_target(one_torc
 def test_feature_dropout_hides_whole_points_behind_their_batch_mean(one_torch_thread):
     """policy.feature_dropout: a dropped point loses its x and y together and takes the batch's mean
     there; about a share p of the points go; the S-step with it still fits the toy targets."""
-    from wgps.config import WorldConfig
     from wgps.policy.networks import PolicyNet
     from wgps.policy.policy import GaussianPolicy, drop_feature_points
 
@@ -187,20 +199,16 @@ def test_feature_dropout_hides_whole_points_behind_their_batch_mean(one_torch_th
     assert torch.equal(out[out != f], mean[out != f])
 
     B, size = 100, 40
-    images = rng.integers(0, 255, size=(B, size, size, 3), dtype=np.uint8)
-    x = rng.normal(size=(B, 32))
-    u = x @ (0.5 * rng.normal(size=(7, 32))).T + 1.0
+    images, x, u = _linear_targets(rng, B, size)
     prc = np.tile(np.eye(7), (B, 1, 1))
-    cfg = WorldConfig()
-    cfg.policy.sstep_iterations, cfg.policy.lr = 100, 1e-2
-    cfg.camera.height = cfg.camera.width = size
+    cfg = _frozen_sstep_config(size)
     losses = {}
     for p in (0.0, 0.3):
         cfg.policy.feature_dropout = p
         torch.manual_seed(0)
         policy = GaussianPolicy(PolicyNet(size))
-        before = float(((policy.mean_actions(images, x) - u) ** 2).sum(axis=1).mean())
+        before = _squared_error(policy, images, x, u)
         policy.fit(images, x, u, prc, cfg.policy, train_conv=False, rng=np.random.default_rng(0))
-        losses[p] = float(((policy.mean_actions(images, x) - u) ** 2).sum(axis=1).mean())
+        losses[p] = _squared_error(policy, images, x, u)
     assert losses[0.3] != losses[0.0]
     assert losses[0.3] < 0.5 * before
