@@ -164,3 +164,30 @@ def test_pose_error_share_leaves_the_other_samples_exact():
     assert np.array_equal(xy[~exact], xy_all[~exact]) and np.array_equal(yaw[~exact], yaw_all[~exact])
     assert (np.linalg.norm(xy_all, axis=1) > 0).all()
     assert draw(0.0) == (None, None)
+
+
+def test_mdgps_reuses_the_feature_points_its_policy_sampled_with(monkeypatch):
+    """The policy's linearisation and a frozen S-step take the feature points the policy acted on, while
+    its conv layers are the ones it sampled with; otherwise (the controllers sampled, or the conv layers
+    trained since) they are computed from the images."""
+    from wgps.config import PROJECT_ROOT, WorldConfig, load_config
+    from wgps.mdgps import MDGPSAlgorithm
+
+    algo = MDGPSAlgorithm(load_config(WorldConfig, PROJECT_ROOT / "configs" / "mdgps_cylinder.toml"))
+    images = np.random.default_rng(0).integers(0, 256, (2, 3, 150, 150, 3), dtype=np.uint8)
+    acted_on = algo.policy.features(images.reshape(6, 150, 150, 3)).numpy().reshape(2, 3, 64)
+    samples = Samples(np.zeros((2, 3, 32)), np.zeros((2, 3, 7)), obs_image=images, obs_features=acted_on)
+    computed = []
+    features = algo.policy.features
+    monkeypatch.setattr(algo.policy, "features", lambda im: computed.append(len(im)) or features(im))
+
+    assert algo.acting_controller(algo.active_objects()[0], 1) is algo.policy
+    np.testing.assert_array_equal(algo._features(samples).numpy(), acted_on.reshape(6, 64))
+    assert computed == []
+    algo._encoder_version += 1  # a full S-step trained the conv layers after sampling
+    np.testing.assert_array_equal(algo._features(samples).numpy(), acted_on.reshape(6, 64))
+    assert computed == [6]
+    algo.acting_controller(algo.active_objects()[0], 0)  # the first iteration: the controllers sample
+    algo._feature_cache = None
+    algo._features(samples)
+    assert computed == [6, 6]

@@ -60,3 +60,23 @@ def test_a_policy_acts_on_the_observation_a_controller_on_the_state(world):
         np.testing.assert_array_equal(s.observed(), s.obs)
     plain = sample(world, _Recorder(True), cond, np.zeros(2, dtype=int), np.random.default_rng(0))
     assert plain.obs is None and plain.observed() is plain.x  # no error: nothing extra is kept
+
+
+def test_a_policy_keeps_the_feature_points_it_acted_on(world):
+    """The learner reuses them for the policy's linearisation and a frozen S-step: they must be the very
+    numbers its conv layers give on the samples' images in one large batch."""
+    import torch
+
+    from wgps.policy.networks import PolicyNet
+    from wgps.policy.policy import GaussianPolicy
+
+    torch.manual_seed(0)
+    policy = GaussianPolicy(PolicyNet(world.cfg.camera.height))
+    s = sample(world, policy, np.zeros((2, 3)), np.zeros(2, dtype=int), np.random.default_rng(0))
+    assert s.obs_features.shape == (2, 4, 64) and s.obs_features.dtype == np.float32
+    again = policy.features(s.obs_image.reshape(8, *s.obs_image.shape[2:])).numpy().reshape(2, 4, 64)
+    np.testing.assert_array_equal(s.obs_features, again)
+    assert (
+        sample(world, _Recorder(True), np.zeros((2, 3)), np.zeros(2, dtype=int), np.random.default_rng(0)).obs_features
+        is None
+    )

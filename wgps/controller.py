@@ -42,6 +42,11 @@ class Controller(Protocol):
         normal draws to shape into the action noise (None: the mean action); ``image`` [W, H, W, 3] uint8."""
         ...
 
+    def last_features(self) -> np.ndarray | None:
+        """[W, F] float32 image features the latest :meth:`act` computed (a policy's feature points),
+        kept with the samples so that a learner need not compute them again; None: it computes none."""
+        return None
+
 
 @dataclass
 class LinearGaussianController(Controller):

@@ -82,6 +82,8 @@ class MDGPSAlgorithm(Algorithm):
         self._encoder_version = 0
         """Counts the S-steps that trained the conv layers: feature points computed before are stale."""
         self._feature_cache: tuple[np.ndarray, int, torch.Tensor] | None = None
+        self._sampled_with: int | None = None
+        """The encoder version the latest samples' acting policy had (None: the controllers acted)."""
         self._earlier: list[dict] = []
         """The policy's state after each of the S-steps before the latest one that the trained policy averages
         (at most policy.average_iterations - 1), oldest first; the latest is ``self.policy``."""
@@ -92,7 +94,11 @@ class MDGPSAlgorithm(Algorithm):
     def acting_controller(self, name: str, itr: int | None) -> Controller:
         if itr is None:
             return self.trained_policy()
-        return self.policy if self._on_policy(itr) else super().acting_controller(name, itr)
+        if self._on_policy(itr):
+            self._sampled_with = self._encoder_version
+            return self.policy
+        self._sampled_with = None
+        return super().acting_controller(name, itr)
 
     def trained_policy(self) -> GaussianPolicy:
         """The policy training delivers: the mean weights of the latest S-steps' policies
@@ -105,11 +111,17 @@ class MDGPSAlgorithm(Algorithm):
 
     def _features(self, samples: Samples) -> torch.Tensor:
         """Feature points [N T, 64] of this iteration's images, computed once per encoder: the KL
-        reference's fit and a frozen-conv S-step use the same ones."""
+        reference's fit and a frozen-conv S-step use the same ones. Samples the policy drew with the
+        current encoder bring the ones it acted on (the same numbers: the conv layers' output does not
+        depend on the batch they run in)."""
         c = self._feature_cache
         if c is None or c[0] is not samples.obs_image or c[1] != self._encoder_version:
-            images = samples.obs_image.reshape(samples.N * samples.T, *samples.obs_image.shape[2:])
-            c = self._feature_cache = (samples.obs_image, self._encoder_version, self.policy.features(images))
+            B = samples.N * samples.T
+            if samples.obs_features is not None and self._sampled_with == self._encoder_version:
+                features = torch.from_numpy(samples.obs_features.reshape(B, -1))
+            else:
+                features = self.policy.features(samples.obs_image.reshape(B, *samples.obs_image.shape[2:]))
+            c = self._feature_cache = (samples.obs_image, self._encoder_version, features)
         return c[2]
 
     def _sstep(self, samples: Samples, train_conv: bool, keep: bool = False) -> list[float]:

@@ -32,6 +32,9 @@ class Samples:
     obs: np.ndarray | None = None
     """[N, T, dX] the states as a policy observed them (eef terms against the believed grasping
     posture) when that differs from ``x``; None: the same as ``x``."""
+    obs_features: np.ndarray | None = None
+    """[N, T, F] float32 the feature points the acting policy computed from ``obs_image`` (its conv layers
+    as they were when it sampled); None: not recorded (another controller acted)."""
 
     def observed(self) -> np.ndarray:
         """[N, T, dX] what a policy observed: ``obs``, or ``x`` where they are the same."""

@@ -31,7 +31,8 @@ def sample(
     ``object_pose_error [W, 3]`` [m] and ``yaw_error [W]`` [rad] mislead the grasp planner (see
     :meth:`World.reset`): the samples' ``x`` stays the true state, their ``obs`` what a policy observed,
     and a controller that ``observes`` acts on the latter.
-    Images are rendered when ``render`` is set or the controller needs them.
+    Images are rendered when ``render`` is set or the controller needs them; the feature points a
+    policy computed from them (:meth:`Controller.last_features`) are kept as the samples' ``obs_features``.
     """
     needs_image = controller.needs_image
     render = render or needs_image
@@ -42,6 +43,7 @@ def sample(
     O = np.zeros_like(X) if world.misled else None  # what a policy observes, when it is not x
     U = np.zeros((W, T, DQ))
     images = np.zeros((W, T, world.cfg.camera.height, world.cfg.camera.width, 3), dtype=np.uint8) if render else None
+    F = None  # [W, T, F] the acting policy's feature points, if it reports them
     steps = range(T)
     if progress:
         from tqdm import tqdm
@@ -57,6 +59,11 @@ def sample(
         noise = rng.standard_normal((W, DQ))
         acts_on = o if controller.observes else x
         U[:, t] = controller.act(acts_on, t, noise if noisy else None, image=images[:, t] if needs_image else None)
+        f = controller.last_features()
+        if f is not None:
+            if F is None:
+                F = np.zeros((W, T, f.shape[1]), dtype=np.float32)
+            F[:, t] = f
         x = world.step(U[:, t])
         fault_point("sample")
     return Samples(
@@ -66,4 +73,5 @@ def sample(
         condition=np.asarray(condition_index),
         placement=np.asarray(conditions, dtype=np.float64),
         obs=O,
+        obs_features=F,
     )

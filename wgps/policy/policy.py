@@ -40,6 +40,8 @@ class GaussianPolicy(Controller):
         """Whether the observation normalisation is fixed (by the first S-step)."""
         self.camera: dict | None = None
         """The camera view it was trained on (``policy.pt``'s); None: not recorded."""
+        self._acted_on: torch.Tensor | None = None
+        """[W, 64] the feature points of the latest :meth:`act`'s images."""
 
     # -- acting -----------------------------------------------------------------------------
 
@@ -61,10 +63,14 @@ class GaussianPolicy(Controller):
     def act(
         self, x: np.ndarray, t: int, noise: np.ndarray | None = None, image: np.ndarray | None = None
     ) -> np.ndarray:
-        u = self.mean_actions(image, x)
+        self._acted_on = self.features(image)
+        u = self.mean_actions(image, x, self._acted_on)
         if noise is not None:
             u = u + noise * np.sqrt(self.var)
         return u
+
+    def last_features(self) -> np.ndarray | None:
+        return None if self._acted_on is None else self._acted_on.numpy()
 
     # -- the S-step -----------------------------------------------------------------------
 
