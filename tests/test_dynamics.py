@@ -45,6 +45,22 @@ def test_tape_jacobian_matches_central_differences(short_samples):
     assert np.all(F[:, :, 14:32] == 0.0)  # eef terms are functions of (q, qdot)
 
 
+@pytest.mark.slow
+def test_captured_backward_passes_give_the_tapes_jacobians(short_samples):
+    """With sim.graph_capture the tape's backward passes are captured on the second linearisation and
+    replayed after: on other states and torques the replay gives the plain backward passes' numbers."""
+    from wgps.dynamics.analytic import StepLinearizer
+
+    captured = StepLinearizer(make_world(1), T - 1, "tape")
+    plain = StepLinearizer(make_world(1, "sim.graph_capture=false"), T - 1, "tape")
+    placements = [np.zeros(3), np.array([0.04, -0.03, 0.5])]  # conditions share a linearizer
+    for i, n in enumerate((0, 1, 2, 0)):  # plain, captured, replayed twice (each must clear the last's gradients)
+        x, u, where = short_samples.x[n, :-1], short_samples.u[n, :-1], placements[i % 2]
+        got, want = captured.linearize(x, u, where), plain.linearize(x, u, where)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]), i
+    assert captured._backward_graphs is not None and plain._backward_graphs is None
+
+
 def test_fitted_recovers_linear_system():
     rng = np.random.default_rng(0)
     dX, dU, steps, N = 4, 2, 20, 30

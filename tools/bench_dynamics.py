@@ -3,7 +3,8 @@
     python tools/bench_dynamics.py [--horizon 100] [--json] [--section.key value ...]
 
 Linearises one sampled trajectory (random torques around gravity compensation, free space) with
-the batched tape (T - 1 worlds, 14 backward passes + 18 kinematic ones), batched one-sided finite
+the batched tape (T - 1 worlds, 14 backward passes + 18 kinematic ones; with ``sim.graph_capture`` the
+14 replayed from captured graphs, timed against plain ones in the same run), batched one-sided finite
 differences (22 (T - 1) worlds, one forward pass), the unbatched tape (one world per time step,
 timed on a few steps and scaled to T - 1), and times the fitted model on 20 trajectories.
 Errors are normalised max |J - J_central| / max |J_central| against central differences of the
@@ -13,6 +14,7 @@ same step (eps 3e-3), over the q, qdot and u columns, on the steps clear of join
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -68,7 +70,18 @@ def main(argv: list[str] | None = None) -> int:
 
     tape = StepLinearizer(world, T - 1, "tape")
     res["tape_batched_s"], (_, J_tape) = timed(lambda: tape.linearize(x, u, cond))
-    print(f"tape, batched ({T - 1} worlds):        {res['tape_batched_s']:.3f} s", file=log, flush=True)
+    plain_cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, graph_capture=False))
+    plain = StepLinearizer(World(plain_cfg, num_worlds=1, task=world.task), T - 1, "tape")
+    res["tape_batched_plain_s"], (_, J_plain) = timed(lambda: plain.linearize(x, u, cond))
+    res["tape_capture_speedup"] = res["tape_batched_plain_s"] / res["tape_batched_s"]
+    res["tape_capture_same_numbers"] = bool(np.array_equal(J_tape, J_plain))
+    print(
+        f"tape, batched ({T - 1} worlds):        {res['tape_batched_s']:.3f} s (capture "
+        f"{'on' if cfg.sim.graph_capture else 'off'}; plain backward passes {res['tape_batched_plain_s']:.3f} s, "
+        f"x{res['tape_capture_speedup']:.2f}, same numbers: {res['tape_capture_same_numbers']})",
+        file=log,
+        flush=True,
+    )
     fd = StepLinearizer(world, T - 1, "fd", fd_eps=1e-3)
     res["fd_batched_s"], (_, J_fd) = timed(lambda: fd.linearize(x, u, cond))
     print(f"fd one-sided, batched ({22 * (T - 1)} worlds): {res['fd_batched_s']:.3f} s", file=log, flush=True)

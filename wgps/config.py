@@ -114,7 +114,8 @@ class SimConfig:
     finger_armature: Annotated[float, Range(ge=0)] = 0.05
     """Added inertia of each finger joint [kg]."""
     graph_capture: bool = True
-    """Replay each control step's substeps from a captured Warp graph (the same numbers, less launch overhead)."""
+    """Replay each control step's substeps, and the tape linearisation's backward passes, from captured Warp
+    graphs (the same numbers, less launch overhead)."""
     use_tile_gemm: bool = True
     """Featherstone's tiled solve (~3x faster for many worlds)."""
     contact_ke: Annotated[float, Range(gt=0)] = 1.0e4

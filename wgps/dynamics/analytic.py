@@ -120,6 +120,15 @@ class StepLinearizer:
             self.x_next = wp.zeros((n_worlds, 2 * DQ), dtype=float, device=d, requires_grad=True)
             self.kin_state = m.state(requires_grad=True)
             self.eef = wp.zeros((n_worlds, 18), dtype=float, device=d, requires_grad=True)
+            self._seeds = [wp.zeros_like(self.x_next) for _ in range(2 * DQ)]
+            """Per output row of the step, the backward pass's seed: 1 at that row in every world."""
+            for row, seed in enumerate(self._seeds):
+                wp.launch(_seed_row, dim=n_worlds, inputs=[row, seed], device=d)
+            self._backward_graphs: list | None = None
+            """The backward passes of the rows, captured on the second tape linearisation (sim.graph_capture)."""
+            self._first_tape: wp.Tape | None = None
+            """The first linearisation's tape, whose ``zero()`` clears every gradient buffer a backward pass
+            of the step writes (a tape knows the buffers once it has run backward)."""
 
     # -- placing the points ------------------------------------------------------------------
 
@@ -184,21 +193,54 @@ class StepLinearizer:
             J[:, row, DQ:] = jqd_wp.grad.numpy()[w.arm_dofs]
         return e, J
 
+    def _backward_passes(self, tape: wp.Tape):
+        """``backward(row)``: the gradients of output ``row`` of ``tape``'s step (in every world) with
+        respect to its inputs, the earlier rows' zeroed first.
+
+        With ``sim.graph_capture`` each row's pass is captured into a Warp graph on the second
+        linearisation (the first loads the kernels) and replayed after. Every forward pass records the
+        same launches on the same buffers (the states, the solvers' and the contact set are the
+        linearizer's own), so a replay computes this tape's gradients: the same numbers as
+        ``tape.backward``, without its per-launch cost in Python (a third of a 100-step linearisation,
+        measured). A tape that has not run backward from Python does not know its gradient buffers,
+        so every pass clears them through the first tape.
+        """
+        if self._first_tape is None:
+            self._first_tape = tape
+        if not self.world.cfg.sim.graph_capture or tape is self._first_tape:
+
+            def plain(row: int) -> None:
+                tape.zero()
+                tape.backward(grads={self.x_next: self._seeds[row]})
+
+            return plain
+        if self._backward_graphs is None:
+            graphs = []
+            for seed in self._seeds:
+                with wp.ScopedCapture(device=self.world.device) as capture:
+                    self._first_tape.zero()
+                    tape.backward(grads={self.x_next: seed})  # records the launches, runs nothing
+                graphs.append(capture.graph)
+            self._backward_graphs = graphs
+        return lambda row: wp.capture_launch(self._backward_graphs[row])
+
+    def _zero_gradients(self) -> None:
+        """Clear the gradients of the step's backward passes (a replayed pass clears them too, first)."""
+        self._first_tape.zero()
+
     def _linearize_tape(self, q, qd, u, condition):
         w = self.world
         self._place(q, qd, condition, self.states[0])
         tape = self._forward_tape(u)
         y = self.x_next.numpy().astype(np.float64)  # [P, 14] next (q, qd)
         J = np.zeros((w.num_worlds, 2 * DQ, 2 * DQ + DU))
+        backward = self._backward_passes(tape)
         for row in range(2 * DQ):
-            tape.zero()
-            seed = wp.zeros_like(self.x_next)
-            wp.launch(_seed_row, dim=w.num_worlds, inputs=[row, seed], device=w.device)
-            tape.backward(grads={self.x_next: seed})
+            backward(row)
             J[:, row, :DQ] = self.states[0].joint_q.grad.numpy()[w.arm_coords]
             J[:, row, DQ : 2 * DQ] = self.states[0].joint_qd.grad.numpy()[w.arm_dofs]
             J[:, row, 2 * DQ :] = self.u.grad.numpy()
-        tape.zero()
+        self._zero_gradients()
         if w.cfg.sim.gravity_compensation:
             # x' = f(x, u + g(q)): d x'/dq += (d x'/du) (dg/dq) while |u + g| is inside the effort limit.
             dg = self._gravity_jacobian(q, condition)
