@@ -58,7 +58,7 @@ def test_captured_backward_passes_give_the_tapes_jacobians(short_samples):
         x, u, where = short_samples.x[n, :-1], short_samples.u[n, :-1], placements[i % 2]
         got, want = captured.linearize(x, u, where), plain.linearize(x, u, where)
         assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]), i
-    assert captured._backward_graphs is not None and plain._backward_graphs is None
+    assert captured._backward_graph is not None and plain._backward_graph is None
 
 
 def test_fitted_recovers_linear_system():

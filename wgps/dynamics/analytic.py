@@ -124,8 +124,11 @@ class StepLinearizer:
             """Per output row of the step, the backward pass's seed: 1 at that row in every world."""
             for row, seed in enumerate(self._seeds):
                 wp.launch(_seed_row, dim=n_worlds, inputs=[row, seed], device=d)
-            self._backward_graphs: list | None = None
-            """The backward passes of the rows, captured on the second tape linearisation (sim.graph_capture)."""
+            self._seed = wp.zeros_like(self.x_next)
+            """The seed the captured backward pass reads: a row's seed is copied in before each replay."""
+            self._backward_graph = None
+            """The backward pass, captured on the second tape linearisation (sim.graph_capture). One graph
+            for all rows: a graph per row held ~35 MB each (0.5 GB per linearizer, one per object's World)."""
             self._first_tape: wp.Tape | None = None
             """The first linearisation's tape, whose ``zero()`` clears every gradient buffer a backward pass
             of the step writes (a tape knows the buffers once it has run backward)."""
@@ -197,13 +200,13 @@ class StepLinearizer:
         """``backward(row)``: the gradients of output ``row`` of ``tape``'s step (in every world) with
         respect to its inputs, the earlier rows' zeroed first.
 
-        With ``sim.graph_capture`` each row's pass is captured into a Warp graph on the second
-        linearisation (the first loads the kernels) and replayed after. Every forward pass records the
-        same launches on the same buffers (the states, the solvers' and the contact set are the
-        linearizer's own), so a replay computes this tape's gradients: the same numbers as
-        ``tape.backward``, without its per-launch cost in Python (a third of a 100-step linearisation,
-        measured). A tape that has not run backward from Python does not know its gradient buffers,
-        so every pass clears them through the first tape.
+        With ``sim.graph_capture`` the pass is captured into a Warp graph on the second linearisation
+        (the first loads the kernels) and replayed after, once per row, its seed copied in first. Every
+        forward pass records the same launches on the same buffers (the states, the solvers' and the
+        contact set are the linearizer's own), so a replay computes this tape's gradients: the same
+        numbers as ``tape.backward``, without its per-launch cost in Python (a third of a 100-step
+        linearisation, measured). A tape that has not run backward from Python does not know its
+        gradient buffers, so every pass clears them through the first tape.
         """
         if self._first_tape is None:
             self._first_tape = tape
@@ -214,15 +217,17 @@ class StepLinearizer:
                 tape.backward(grads={self.x_next: self._seeds[row]})
 
             return plain
-        if self._backward_graphs is None:
-            graphs = []
-            for seed in self._seeds:
-                with wp.ScopedCapture(device=self.world.device) as capture:
-                    self._first_tape.zero()
-                    tape.backward(grads={self.x_next: seed})  # records the launches, runs nothing
-                graphs.append(capture.graph)
-            self._backward_graphs = graphs
-        return lambda row: wp.capture_launch(self._backward_graphs[row])
+        if self._backward_graph is None:
+            with wp.ScopedCapture(device=self.world.device) as capture:
+                self._first_tape.zero()
+                tape.backward(grads={self.x_next: self._seed})  # records the launches, runs nothing
+            self._backward_graph = capture.graph
+
+        def replay(row: int) -> None:
+            wp.copy(self._seed, self._seeds[row])
+            wp.capture_launch(self._backward_graph)
+
+        return replay
 
     def _zero_gradients(self) -> None:
         """Clear the gradients of the step's backward passes (a replayed pass clears them too, first)."""
