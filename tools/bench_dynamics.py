@@ -4,9 +4,10 @@
 
 Linearises one sampled trajectory (random torques around gravity compensation, free space) with
 the batched tape (T - 1 worlds, 14 backward passes + 18 kinematic ones; with ``sim.graph_capture`` the
-14 replayed from captured graphs, timed against plain ones in the same run), batched one-sided finite
-differences (22 (T - 1) worlds, one forward pass), the unbatched tape (one world per time step,
-timed on a few steps and scaled to T - 1), and times the fitted model on 20 trajectories.
+14 replayed from one captured graph, timed against plain ones in the same run, with the memory the
+capture holds), batched one-sided finite differences (22 (T - 1) worlds, one forward pass), the
+unbatched tape (one world per time step, timed on a few steps and scaled to T - 1), and times the
+fitted model on 20 trajectories.
 Errors are normalised max |J - J_central| / max |J_central| against central differences of the
 same step (eps 3e-3), over the q, qdot and u columns, on the steps clear of joint limits.
 """
@@ -40,6 +41,14 @@ def timed(fn, repeats: int = 2) -> tuple[float, object]:
     return best, out
 
 
+def _rss_mb() -> float | None:
+    """This process's resident memory [MB] (Linux; None elsewhere)."""
+    status = Path("/proc/self/status")
+    if not status.is_file():
+        return None
+    return int(status.read_text().split("VmRSS:")[1].split()[0]) / 1024
+
+
 def err(J: np.ndarray, ref: np.ndarray) -> float:
     return float(np.abs(J[:, :, COLS] - ref[:, :, COLS]).max() / np.abs(ref[:, :, COLS]).max())
 
@@ -69,7 +78,10 @@ def main(argv: list[str] | None = None) -> int:
     res = {"horizon": T, "substeps": cfg.sim.substeps, "device": cfg.sim.device}
 
     tape = StepLinearizer(world, T - 1, "tape")
-    res["tape_batched_s"], (_, J_tape) = timed(lambda: tape.linearize(x, u, cond))
+    tape.linearize(x, u, cond)  # plain: loads the kernels
+    rss_before = _rss_mb()
+    res["tape_batched_s"], (_, J_tape) = timed(lambda: tape.linearize(x, u, cond))  # captures, replays
+    res["tape_capture_rss_mb"] = _rss_mb() - rss_before if rss_before is not None else None
     plain_cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, graph_capture=False))
     plain = StepLinearizer(World(plain_cfg, num_worlds=1, task=world.task), T - 1, "tape")
     res["tape_batched_plain_s"], (_, J_plain) = timed(lambda: plain.linearize(x, u, cond))
@@ -78,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"tape, batched ({T - 1} worlds):        {res['tape_batched_s']:.3f} s (capture "
         f"{'on' if cfg.sim.graph_capture else 'off'}; plain backward passes {res['tape_batched_plain_s']:.3f} s, "
-        f"x{res['tape_capture_speedup']:.2f}, same numbers: {res['tape_capture_same_numbers']})",
+        f"x{res['tape_capture_speedup']:.2f}, same numbers: {res['tape_capture_same_numbers']}; the capture "
+        f"added {res['tape_capture_rss_mb'] or 0:.0f} MB)",
         file=log,
         flush=True,
     )
