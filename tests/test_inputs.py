@@ -308,6 +308,16 @@ def test_stage_messages_name_value_and_place(tmp_path):
     friction = _bad_stage(tmp_path, "mu.usda", "physics:staticFriction = 0.8", "physics:staticFriction = -1")
     with pytest.raises(scene_stage.SceneError, match=r"TableMaterial\.physics:staticFriction = -1\.0: must be >= 0"):
         scene_stage.load_task(SceneConfig(stage=str(friction)))
+    # found by the stage fuzz test: pxr raised its own error wherever the table's transform was computed
+    xf = _bad_stage(
+        tmp_path, "xf.usda", "double3 xformOp:translate = (0.8", "horizontalAperture xformOp:translate = (0.8"
+    )
+    assert scene_stage.validate_stage(scene_stage._open_stage(xf)) == [
+        "/World/Table: USD cannot evaluate its transform: USD: Invalid combination of opType (TypeTranslate) and "
+        "opVal ((0.8, -0.3, 0.725))."
+    ]
+    with pytest.raises(scene_stage.SceneError, match=r"xf\.usda: /World/Table: USD cannot evaluate its transform"):
+        scene_stage.load_task(SceneConfig(stage=str(xf)))
 
 
 def test_declared_resolution_is_read(tmp_path):

@@ -320,17 +320,28 @@ def _physics_problems(prims) -> list[str]:
     return problems
 
 
-def _transform_problems(stage) -> list[str]:
-    """A non-finite world transform, on the topmost prim that has one (its descendants inherit it)."""
+def _transform_problems(stage) -> tuple[list[str], bool]:
+    """A non-finite world transform, on the topmost prim that has one (its descendants inherit it);
+    and whether USD can evaluate every transform (an xformOp of the wrong value type raises in pxr,
+    wherever a transform or a bound is computed, so the other checks cannot run)."""
     from pxr import UsdGeom
 
-    bad, problems = set(), []
+    bad, problems, evaluable = set(), [], True
     for prim in stage.Traverse():
-        if prim.IsA(UsdGeom.Xformable) and not np.isfinite(_matrix(prim)).all():
+        if not prim.IsA(UsdGeom.Xformable):
+            continue
+        try:
+            finite = np.isfinite(_matrix(prim)).all()
+            problem = _NON_FINITE.format(prim.GetPath())
+        except Exception as exc:  # noqa: BLE001 -- pxr raises Tf.ErrorException with its reason
+            finite, evaluable = False, False
+            reason = objects.usd_error_text(exc).removesuffix(" Returning identity matrix.")  # it does not
+            problem = f"{prim.GetPath()}: USD cannot evaluate its transform: {reason}"
+        if not finite:
             bad.add(prim.GetPath())
             if prim.GetPath().GetParentPath() not in bad:
-                problems.append(_NON_FINITE.format(prim.GetPath()))
-    return problems
+                problems.append(problem)
+    return problems, evaluable
 
 
 def _collider_mesh(prim) -> trimesh.Trimesh | None:
@@ -557,7 +568,10 @@ def validate_stage(stage, path: Path | str = "") -> list[str]:
         problems.append(f"kilogramsPerUnit is {kpu}, wgps scenes are authored in kilograms (1.0)")
     if UsdGeom.GetStageUpAxis(stage) != UsdGeom.Tokens.z:
         problems.append("upAxis must be Z")
-    problems += _transform_problems(stage)
+    transform_problems, evaluable = _transform_problems(stage)
+    problems += transform_problems
+    if not evaluable:
+        return problems
     cams = _cameras(stage)
     if not cams:
         problems.append("no camera (UsdGeom.Camera)")
