@@ -18,7 +18,6 @@ from __future__ import annotations
 import csv
 import json
 import platform
-import re
 import subprocess
 import sys
 import warnings
@@ -114,13 +113,7 @@ def cpu_class() -> str:
     except OSError:
         pass
     vector = next((v for v in ("avx512f", "avx2") if f" {v}" in flags), "base")
-    if vector != "avx512f":
-        return f"{platform.machine()}-{vector}"
-    # AVX-512 machines differ more (AMX and bf16 kernels in torch, Warp's -march=native): the vendor and
-    # model as well, so a record is compared at SAME_CLASS_RTOL only on the CPU model it was made on
-    fields = dict(re.findall(r"^(vendor_id|cpu family|model)\s*:\s*(\S+)", flags, re.M))
-    model = "-".join(fields.get(k, "?") for k in ("vendor_id", "cpu family", "model"))
-    return f"{platform.machine()}-{vector}-{model}"
+    return f"{platform.machine()}-{vector}"
 
 
 def run_and_summarise(name: str, tmp: Path) -> dict:
