@@ -8,6 +8,11 @@ training can drift further). So the fixture holds one record per CPU class (:fun
 on a class it has, every number must come back to 1e-9 relative; on another, to 5e-2 relative (a
 changed behaviour moves these numbers by more), with a warning to record the class.
 
+Torch's results depend on its thread count too (seen: the MDGPS run on 1 thread and on 2, iteration 1's
+mean cost 1.1e-8 apart, each the same every time), and the training takes one thread per core unless
+``OMP_NUM_THREADS`` says otherwise, so the runs here always use 2: the records hold on any number of
+cores, and whatever the shell that starts the tests exports.
+
 Re-record only when a change is *meant* to change the numbers, and say so in the commit:
 ``python tests/test_behaviour.py --record`` (this CPU class; add ``--all-classes-stale`` when the change
 makes the other classes' records wrong too: they are dropped).
@@ -17,6 +22,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import platform
 import subprocess
 import sys
@@ -101,6 +107,9 @@ def _behaviour_only(d):
     return d
 
 
+#: Torch threads of every run (the records' own).
+TORCH_THREADS = 2
+
 #: Relative tolerance on every number: on a recorded CPU class, and on another.
 SAME_CLASS_RTOL, OTHER_CLASS_RTOL = 1e-9, 5e-2
 
@@ -121,7 +130,8 @@ def run_and_summarise(name: str, tmp: Path) -> dict:
     args = RUNS[name] + ["--out", str(out), "--workers", "1"]
     if name.startswith("mdgps"):
         args += ["--vision.dir", str(tmp / "vision")]
-    r = subprocess.run([sys.executable, "-m", "wgps.train", *args], cwd=ROOT, capture_output=True, text=True)
+    env = os.environ | {"OMP_NUM_THREADS": str(TORCH_THREADS)}
+    r = subprocess.run([sys.executable, "-m", "wgps.train", *args], cwd=ROOT, env=env, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-3000:]
     with open(out / "metrics.csv") as f:
         rows = [_behaviour_only(row) for row in csv.DictReader(f)]
