@@ -10,6 +10,10 @@ unbatched tape (one world per time step, timed on a few steps and scaled to T - 
 fitted model on 20 trajectories.
 Errors are normalised max |J - J_central| / max |J_central| against central differences of the
 same step (eps 3e-3), over the q, qdot and u columns, on the steps clear of joint limits.
+
+``--backward-profile`` adds where a tape linearisation's time goes: one forward and one backward pass
+at T - 1 worlds and at 14 (T - 1) (the 14 rows as more worlds, seeded in one pass), and the kernels of
+one backward pass with their share of its time.
 """
 
 from __future__ import annotations
@@ -49,6 +53,64 @@ def _rss_mb() -> float | None:
     return int(status.read_text().split("VmRSS:")[1].split()[0]) / 1024
 
 
+def backward_profile(world, x: np.ndarray, u: np.ndarray, cond: np.ndarray, log) -> dict:
+    """Pass times at T - 1 and 14 (T - 1) worlds, and the kernels of one backward pass [s]."""
+    import collections
+
+    import warp._src.tape as warp_tape
+
+    from wgps.dynamics.analytic import StepLinearizer
+
+    res = {}
+    for rows_as_worlds in (1, 14):
+        xr, ur = np.repeat(x, rows_as_worlds, axis=0), np.repeat(u, rows_as_worlds, axis=0)
+        lin = StepLinearizer(world, len(xr), "tape")
+        lin.linearize(xr, ur, cond)
+        lin.linearize(xr, ur, cond)  # captures the backward pass
+        lin._place(xr[:, :7], xr[:, 7:14], cond, lin.states[0])
+        t_forward, tape = timed(lambda lin=lin, ur=ur: lin._forward_tape(ur), repeats=1)
+        backward = lin._backward_passes(tape)
+        t_backward, _ = timed(lambda backward=backward: backward(1), repeats=1)
+        res[f"pass_{len(xr)}_worlds_s"] = {"forward": t_forward, "backward": t_backward}
+        print(
+            f"one tape pass at {len(xr)} worlds: forward {t_forward * 1e3:.0f} ms, backward {t_backward * 1e3:.0f} ms",
+            file=log,
+            flush=True,
+        )
+    (f1, b1), (f14, b14) = ((v["forward"], v["backward"]) for v in res.values())
+    res["rows_apart_s"], res["rows_as_worlds_s"] = f1 + 14 * b1, f14 + b14
+    print(
+        f"14 rows: apart (1 forward + 14 backward) {res['rows_apart_s']:.2f} s, as worlds (1 + 1 at 14x the "
+        f"worlds) {res['rows_as_worlds_s']:.2f} s",
+        file=log,
+        flush=True,
+    )
+    # The kernels of one plain backward pass: time each adjoint launch the tape makes.
+    lin = StepLinearizer(world, len(x), "tape")
+    lin._place(x[:, :7], x[:, 7:14], cond, lin.states[0])
+    tape = lin._forward_tape(u)
+    tape.backward(grads={lin.x_next: lin._seeds[0]})  # loads the adjoint kernels
+    launch, per_kernel = warp_tape.wp.launch, collections.Counter()
+
+    def timed_launch(*args, **kwargs):
+        t0 = time.perf_counter()
+        launch(*args, **kwargs)
+        per_kernel[kwargs["kernel"].key] += time.perf_counter() - t0
+
+    warp_tape.wp.launch = timed_launch
+    try:
+        tape.zero()
+        t0 = time.perf_counter()
+        tape.backward(grads={lin.x_next: lin._seeds[1]})
+        total = time.perf_counter() - t0
+    finally:
+        warp_tape.wp.launch = launch
+    res["backward_kernels_share"] = {k: v / total for k, v in per_kernel.most_common(6)}
+    for k, share in res["backward_kernels_share"].items():
+        print(f"  {share:5.1%} of a backward pass: {k}", file=log)
+    return res
+
+
 def err(J: np.ndarray, ref: np.ndarray) -> float:
     return float(np.abs(J[:, :, COLS] - ref[:, :, COLS]).max() / np.abs(ref[:, :, COLS]).max())
 
@@ -61,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--horizon", type=int, default=100)
     p.add_argument("--unbatched-steps", type=int, default=3, help="time steps timed for the unbatched tape")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--backward-profile", action="store_true", help="pass times by world count, backward kernels")
     args = p.parse_args(argv)
     from wgps.controller import LinearGaussianController
     from wgps.dynamics.analytic import StepLinearizer
@@ -95,6 +158,8 @@ def main(argv: list[str] | None = None) -> int:
         file=log,
         flush=True,
     )
+    if args.backward_profile:
+        res["backward_profile"] = backward_profile(world, x, u, cond, log)
     fd = StepLinearizer(world, T - 1, "fd", fd_eps=1e-3)
     res["fd_batched_s"], (_, J_fd) = timed(lambda: fd.linearize(x, u, cond))
     print(f"fd one-sided, batched ({22 * (T - 1)} worlds): {res['fd_batched_s']:.3f} s", file=log, flush=True)
