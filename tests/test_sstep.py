@@ -212,3 +212,29 @@ def test_feature_dropout_hides_whole_points_behind_their_batch_mean(one_torch_th
         losses[p] = _squared_error(policy, images, x, u)
     assert losses[0.3] != losses[0.0]
     assert losses[0.3] < 0.5 * before
+
+
+def test_a_diverging_sstep_is_told_from_a_converging_one(one_torch_thread):
+    """``diverged`` (the S-step guard, policy.divergence_ratio): an Adam run blown up by a huge learning rate
+    is caught, the same S-step at the default rate is not, and a ratio of 0 turns the guard off."""
+    from wgps.config import PolicyConfig
+    from wgps.mdgps import diverged
+    from wgps.policy.networks import PolicyNet
+    from wgps.policy.policy import GaussianPolicy
+
+    rng = np.random.default_rng(0)
+    B, size = 64, 40
+    images, x, u = _linear_targets(rng, B, size)
+    prc = np.tile(np.eye(7), (B, 1, 1))
+    ratio = PolicyConfig().divergence_ratio
+
+    def losses(lr):
+        torch.manual_seed(0)
+        policy = GaussianPolicy(PolicyNet(size))
+        cfg = PolicyConfig(sstep_iterations=60, batch_size=32, lr=lr)
+        return policy.fit(images, x, u, prc, cfg, train_conv=False, rng=np.random.default_rng(0))
+
+    assert not diverged(losses(1e-3), ratio)
+    blown = losses(1e3)
+    assert diverged(blown, ratio) and not diverged(blown, 0.0)
+    assert diverged([1.0] * 9 + [float("nan")], ratio) and not diverged([], ratio)

@@ -344,6 +344,11 @@ class PolicyConfig:
     """Probability that the S-step hides a feature point of a sample (replaced by its batch mean), so no
     single image feature can carry a shape's target; 0: every point, every step. Measured at 0.25 on two
     trainings of the all-primitives set: worse (160 against 201 of 240 trials); it fit the controllers 3x worse."""
+    divergence_ratio: Annotated[float, Range(ge=0)] = 10.0
+    """An S-step whose loss over its last tenth of Adam steps ends above this many times its first step's,
+    or not finite, is undone: the policy keeps its weights from before it (metrics: ``sstep_reverted``); 0:
+    never. Seen once: a last full S-step of the default set went from 0.0039 to 3.69 and left a policy that
+    threw the cylinder off the table (results/vision_mask/all_frozen_coverage)."""
     linearization_prior: Annotated[float, Range(ge=0)] = 1.0
     """Weight [samples] of the pooled regression prior in the policy's linear-Gaussian fit."""
     average_iterations: Annotated[int, Range(ge=1)] = 1

@@ -30,11 +30,21 @@ from wgps.policy.sstep import fit_policy_linearization
 from wgps.samples import Samples
 
 
+def diverged(losses: list[float], ratio: float) -> bool:
+    """Whether an S-step's Adam losses ended (the mean of their last tenth) above ``ratio`` times where they
+    started (the first step's, at the weights before it), or not finite; never for ``ratio`` 0."""
+    if ratio <= 0 or not losses:
+        return False
+    last = float(np.mean(losses[-max(1, len(losses) // 10) :]))
+    return not (np.isfinite(last) and last <= ratio * losses[0])
+
+
 @dataclass
 class MDGPSStats(IterationStats):
     sampled_from: str = ""
     sstep_loss: float = float("nan")
     conv_trained: bool = False
+    sstep_reverted: int = 0
     t_policy_fit: float = 0.0
     t_sstep: float = 0.0
 
@@ -77,6 +87,8 @@ class MDGPSAlgorithm(Algorithm):
             net.encoder.load_state_dict(vision_encoder_state)
         self.policy = GaussianPolicy(net)
         self._losses: list[float] = []
+        self._reverted = 0
+        """This iteration's S-steps undone for diverging (policy.divergence_ratio)."""
         self._replay: list[SStepData] = []
         """The latest iterations' S-step data (at most policy.replay_iterations - 1), oldest first."""
         self._encoder_version = 0
@@ -145,6 +157,7 @@ class MDGPSAlgorithm(Algorithm):
                     d.features, d.encoder_version = self.policy.features(d.images), self._encoder_version
             features = torch.cat([d.features for d in data])
         joined = lambda name: np.concatenate([getattr(d, name) for d in data])  # noqa: E731
+        before = self.policy.state_dict()
         losses = self.policy.fit(
             joined("images") if train_conv and len(data) > 1 else images,
             joined("obs"),
@@ -156,7 +169,10 @@ class MDGPSAlgorithm(Algorithm):
             features=features,
             current_precision=now.precision,
         )
-        if train_conv:
+        if diverged(losses, self.cfg.policy.divergence_ratio):
+            self.policy.load_state_dict(before)  # the conv layers too: the cached feature points stay right
+            self._reverted += 1
+        elif train_conv:
             self._encoder_version += 1
         if keep:
             self._replay = data[max(0, len(data) - self.cfg.policy.replay_iterations + 1) :]
@@ -167,7 +183,7 @@ class MDGPSAlgorithm(Algorithm):
 
     def kl_references(self, itr: int, samples: Samples) -> dict[int, LinearGaussianController]:
         """Per condition of the iteration, the linear-Gaussian fit of the policy on that condition's samples."""
-        self._losses = []
+        self._losses, self._reverted = [], 0
         if itr == 0:  # GPS: first catch the policy up to the initial controllers
             with self.timed("t_sstep"):
                 self._losses += self._sstep(samples, self._train_conv(itr))
@@ -198,6 +214,7 @@ class MDGPSAlgorithm(Algorithm):
             "sampled_from": "policy" if self._on_policy(itr) else "controllers",
             "sstep_loss": float(np.mean(tail)),
             "conv_trained": bool(train_conv),
+            "sstep_reverted": self._reverted,
         }
 
     # -- checkpointing ------------------------------------------------------------------------
