@@ -61,10 +61,10 @@ def backward_profile(world, x: np.ndarray, u: np.ndarray, cond: np.ndarray, log)
 
     from wgps.dynamics.analytic import StepLinearizer
 
-    res = {}
+    res, linearizers = {}, {}
     for rows_as_worlds in (1, 14):
         xr, ur = np.repeat(x, rows_as_worlds, axis=0), np.repeat(u, rows_as_worlds, axis=0)
-        lin = StepLinearizer(world, len(xr), "tape")
+        lin = linearizers[rows_as_worlds] = StepLinearizer(world, len(xr), "tape")
         lin.linearize(xr, ur, cond)
         lin.linearize(xr, ur, cond)  # captures the backward pass
         lin._place(xr[:, :7], xr[:, 7:14], cond, lin.states[0])
@@ -85,11 +85,12 @@ def backward_profile(world, x: np.ndarray, u: np.ndarray, cond: np.ndarray, log)
         file=log,
         flush=True,
     )
-    # The kernels of one plain backward pass: time each adjoint launch the tape makes.
-    lin = StepLinearizer(world, len(x), "tape")
+    # The kernels of one plain backward pass at T - 1 worlds: time each adjoint launch the tape makes
+    # (``warp_tape.wp`` is the warp module: its ``launch`` is swapped for the pass, then restored).
+    lin = linearizers[1]
     lin._place(x[:, :7], x[:, 7:14], cond, lin.states[0])
     tape = lin._forward_tape(u)
-    tape.backward(grads={lin.x_next: lin._seeds[0]})  # loads the adjoint kernels
+    tape.backward(grads={lin.x_next: lin._seeds[0]})  # so the tape knows the gradient buffers it zeroes
     launch, per_kernel = warp_tape.wp.launch, collections.Counter()
 
     def timed_launch(*args, **kwargs):
