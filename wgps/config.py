@@ -373,7 +373,7 @@ class VisionConfig:
     random_colours: Annotated[float, Range(ge=0, le=1)] = 0.0
     """Share of the images with the object in a random colour (any hue and saturation); 0.5 measured no gain."""
     epochs: Annotated[int, Range(ge=1)] = 40
-    """Training epochs."""
+    """Training epochs; 80 lowered the held-out error but raised it on unseen parts (results/vision_mask)."""
     batch_size: Annotated[int, Range(ge=1)] = 32
     """Images per Adam step."""
     lr: Annotated[float, Range(gt=0)] = 2e-3
