@@ -166,6 +166,43 @@ def test_pose_error_share_leaves_the_other_samples_exact():
     assert draw(0.0) == (None, None)
 
 
+def test_random_colours_reach_the_training_jobs_alone(monkeypatch):
+    """algorithm.random_colours = 0.5: a training job draws about half of its worlds' objects in a random
+    colour and the others in their own (NaN rows), from a stream of its own; the final evaluation sees every
+    object in its own colour, and with a share of 0 no job carries colours."""
+    from wgps.config import PROJECT_ROOT, WorldConfig, load_config
+    from wgps.mdgps import MDGPSAlgorithm
+
+    class Stop(Exception):
+        pass
+
+    def jobs_of(share, itr):
+        cfg = load_config(
+            WorldConfig, PROJECT_ROOT / "configs" / "mdgps_cylinder.toml", [f"algorithm.random_colours={share}"]
+        )
+        algo = MDGPSAlgorithm(cfg)
+        jobs = []
+
+        def run(js):
+            jobs.extend(js)
+            raise Stop
+
+        monkeypatch.setattr(algo.pool, "run", run)
+        algo.draw_conditions()
+        with pytest.raises(Stop):
+            algo.run_jobs(itr)
+        return algo, jobs
+
+    algo, jobs = jobs_of(0.5, 0)
+    colours = np.concatenate([job.colours for job in jobs])
+    assert colours.shape == (sum(len(job.placements) for job in jobs), 3)
+    random = np.isfinite(colours).all(axis=1)
+    assert random.any() and not random.all() and (np.isnan(colours[~random])).all()
+    assert (colours[random] >= 0).all() and (colours[random] <= 1).all()
+    assert all(job.colours is None for job in jobs_of(0.5, None)[1])
+    assert all(job.colours is None for job in jobs_of(0.0, 0)[1])
+
+
 def test_mdgps_reuses_the_feature_points_its_policy_sampled_with(monkeypatch):
     """The policy's linearisation and a frozen S-step take the feature points the policy acted on, while
     its conv layers are the ones it sampled with; otherwise (the controllers sampled, or the conv layers

@@ -119,7 +119,7 @@ def test_rendered_dataset(tmp_path, one_torch_thread):
 
 
 def test_random_colours_are_a_share_of_any_colour():
-    from wgps.policy.vision import random_colours
+    from wgps.world import random_colours
 
     rgb = random_colours(4000, 0.5, np.random.default_rng(0))
     own = np.isnan(rgb).all(axis=1)

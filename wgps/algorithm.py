@@ -46,7 +46,7 @@ from wgps.samples import Samples
 from wgps.scene.parts import expand_objects
 from wgps.trajopt import TrajInfo, TrajOptError, estimate_cost, init_controller, new_step_multiplier, update
 from wgps.workers import Job, JobResult, Pool
-from wgps.world import DX, World, random_conditions
+from wgps.world import DX, World, random_colours, random_conditions
 
 
 @dataclass
@@ -188,6 +188,7 @@ class Algorithm:
         # Believed-pose errors come from their own stream, so switching them on leaves every other draw as it was.
         self.pose_rng = np.random.default_rng([cfg.seed, 1])
         self.condition_rng = np.random.default_rng([cfg.seed, 2])
+        self.colour_rng = np.random.default_rng([cfg.seed, 4])
         self.samples_used = 0
         self._timings: dict[str, float] = {}
 
@@ -285,6 +286,13 @@ class Algorithm:
             r[exact], yaw[exact] = 0.0, 0.0
         return np.stack([r * np.cos(angle), r * np.sin(angle), np.zeros(n)], axis=1), yaw
 
+    def object_colours(self, n: int) -> np.ndarray | None:
+        """[n, 3] the colours the camera sees ``n`` training samples' objects in (NaN rows: their own), a
+        random ``algorithm.random_colours`` share of them random; None when that share is 0 or no policy
+        looks."""
+        share = self.cfg.algorithm.random_colours
+        return random_colours(n, share, self.colour_rng) if share > 0 and self.needs_images else None
+
     def noise_seed(self, name: str, itr: int | None) -> tuple[int, ...]:
         """The seed of the action noise of object ``name``'s job at iteration ``itr`` (None: the final
         evaluation): a function of the run's seed, the iteration and the object alone, so a job gives the
@@ -313,6 +321,7 @@ class Algorithm:
                     noisy=noisy,
                     pose_error=pose_error,
                     yaw_error=yaw_error,
+                    colours=None if itr is None else self.object_colours(len(conds)),
                     render=self.needs_images and itr is not None,
                     recording=None if recording_dir is None else recording_path(recording_dir, name),
                     progress=self.progress and itr is not None,
@@ -422,6 +431,7 @@ class Algorithm:
             "rng": self.rng.bit_generator.state,
             "pose_rng": self.pose_rng.bit_generator.state,
             "condition_rng": self.condition_rng.bit_generator.state,
+            "colour_rng": self.colour_rng.bit_generator.state,
             "active": list(self.active),
         }
 
@@ -454,6 +464,8 @@ class Algorithm:
         self.pose_rng.bit_generator.state = state["pose_rng"]
         if "condition_rng" in state:  # checkpoints written before conditions were drawn per iteration lack it
             self.condition_rng.bit_generator.state = state["condition_rng"]
+        if "colour_rng" in state:  # checkpoints written before random colours in training lack it
+            self.colour_rng.bit_generator.state = state["colour_rng"]
             self.active = list(state["active"])
 
 

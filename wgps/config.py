@@ -316,6 +316,10 @@ class AlgorithmConfig:
     """MDGPS: share of the samples whose posture carries those errors; the others observe the true one, so
     the policy might learn to follow the given posture where the image agrees with it (1: every sample).
     Measured at 0.5 on two seeds of the all-primitives set: worse (150 against 201 of 240 trials)."""
+    random_colours: Annotated[float, Range(ge=0, le=1)] = 0.0
+    """MDGPS: share of the training samples whose object the camera sees in a random colour (any hue and
+    saturation, brightness >= 0.25; one per sample), so the policy cannot take an object's colour for where
+    it is; the controllers and the cost never see colour. 0: every object in its own colour."""
 
 
 @dataclass

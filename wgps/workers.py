@@ -51,6 +51,8 @@ class Job:
     """[W, 3] error [m] of the object position given to the grasp planner."""
     yaw_error: np.ndarray | None = None
     """[W] error [rad] of the object yaw given to the grasp planner."""
+    colours: np.ndarray | None = None
+    """[W, 3] the colour (sRGB) each world's object is drawn in; a NaN row or None: its own colour."""
     render: bool = False
     recording: Path | None = None
     progress: bool = False
@@ -132,8 +134,10 @@ class Worker:
         from wgps.algorithm import condition_info
         from wgps.evaluate.trials import run_trials
 
+        world = self.world(job.name, len(job.placements))
+        world.set_object_colours(job.colours)
         trials = run_trials(
-            self.world(job.name, len(job.placements)),
+            world,
             job.controller,
             job.placements,
             np.random.default_rng(job.seed),

@@ -12,6 +12,7 @@ posture.
 
 from __future__ import annotations
 
+import colorsys
 import math
 from dataclasses import dataclass
 
@@ -115,6 +116,15 @@ def random_conditions(n: int, spread: float, rng: np.random.Generator) -> np.nda
     c[:, :2] = rng.uniform(-spread, spread, (n, 2))
     c[:, 2] = rng.uniform(0.0, np.pi, n)
     return c
+
+
+def random_colours(n: int, share: float, rng: np.random.Generator) -> np.ndarray:
+    """[n, 3] sRGB object colours: a ``share`` of them uniform in hue, saturation and brightness (>= 0.25),
+    the others NaN (the object's own colour)."""
+    hsv = rng.uniform([0.0, 0.0, 0.25], [1.0, 1.0, 1.0], (n, 3))
+    rgb = np.array([colorsys.hsv_to_rgb(*c) for c in hsv])
+    rgb[rng.uniform(0.0, 1.0, n) >= share] = np.nan
+    return rgb
 
 
 def _cosine_blend(ramp_steps: int, total_steps: int) -> np.ndarray:

@@ -55,7 +55,7 @@ def generate_dataset(
     """Render ``n_images`` labelled images of ``cfg.vision.objects`` into .npz shards (one per object and
     batch); returns the shards."""
     from wgps.ik import solve_tool_ik
-    from wgps.world import World, random_conditions
+    from wgps.world import World, random_colours, random_conditions
 
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
@@ -104,17 +104,6 @@ def generate_dataset(
         bar.close()
     (out / "complete.json").write_text(json.dumps({"images": n_images, "shards": [p.name for p in shards]}))
     return shards
-
-
-def random_colours(n: int, share: float, rng: np.random.Generator) -> np.ndarray:
-    """[n, 3] sRGB object colours: a ``share`` of them uniform in hue, saturation and brightness (>= 0.25),
-    the others NaN (the object's own colour)."""
-    import colorsys
-
-    hsv = rng.uniform([0.0, 0.0, 0.25], [1.0, 1.0, 1.0], (n, 3))
-    rgb = np.array([colorsys.hsv_to_rgb(*c) for c in hsv])
-    rgb[rng.uniform(0.0, 1.0, n) >= share] = np.nan
-    return rgb
 
 
 def load_dataset(out: Path) -> tuple[np.ndarray, np.ndarray]:
