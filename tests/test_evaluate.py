@@ -116,13 +116,13 @@ class _SpyCache(CellCache):
         raise AssertionError("measured although every cell is cached")
 
 
-def _key(cfg=None, name="policy", digest="abc", offset=None, settings=None, obj=None):
+def _key(cfg=None, name="policy", digest="abc", offset=None, settings=None, obj=None, recoloured=False):
     cfg = cfg or load_config(WorldConfig)
     if obj is not None:
         cfg = load_config(WorldConfig, None, [f"scene.object={obj}"])
     cache = _SpyCache()
     trials = ObjectTrials(cfg, np.zeros((2, 3)), cache, settings or {"trials": 2, "seed": 0})
-    key = trials.cell_key(name, digest, offset)
+    key = trials.cell_key(name, digest, offset, recoloured)
     got = trials.cached(key)
     assert [t["success"] for t in got] == [True, False] and cache.keys == [key]
     return key
@@ -137,6 +137,7 @@ def test_cell_keys_follow_what_the_outcome_depends_on(tmp_path):
         "offset": _key(offset=0.03),
         "another offset": _key(offset=0.01),
         "blanked image": _key(name=f"policy {BLANKED}"),
+        "random colours": _key(recoloured=True),
         "trial settings": _key(settings={"trials": 2, "seed": 1}),
         "world config": _key(load_config(WorldConfig, None, ["grasp.min_lift=0.04"])),
         "object": _key(obj="cube"),
@@ -179,6 +180,28 @@ class _PerWorld(Controller):
 
 
 @pytest.mark.slow
+def test_a_job_draws_its_objects_in_its_colours_and_the_next_in_their_own():
+    """Job.colours reach the images a worker renders, world by world (NaN: the object's own colour), and a
+    later job without colours on the same worker's World sees every object in its own colour again."""
+    from wgps.evaluate.baselines import OpenLoopPlanner
+    from wgps.workers import Job, Worker
+
+    short = ["sim.horizon=3", "grasp.close_steps=2", "grasp.return_steps=2", "grasp.hold_steps=1"]
+    worker = Worker(load_config(WorldConfig, None, short))
+
+    def images(colours):
+        job = Job("cylinder", np.zeros((2, 3)), np.zeros(2, dtype=int), OpenLoopPlanner(), (0,), noisy=False)
+        job.colours, job.render = colours, True
+        return worker.run(job).trials.samples.obs_image  # [2, T, 150, 150, 3]
+
+    own = images(None)
+    orange = images(np.array([[1.0, 0.5, 0.0], [np.nan] * 3]))
+    changed = np.any(own[0, 0] != orange[0, 0], axis=-1)
+    assert 10 < changed.sum() < 2000 and (orange[0, 0][changed, 0] > orange[0, 0][changed, 2]).mean() > 0.9
+    assert np.array_equal(own[1], orange[1])
+    assert np.array_equal(images(None), own)
+
+
 def test_trials_judge_a_reached_grasp_a_success_and_a_missed_one_a_failure():
     from wgps.evaluate.baselines import OpenLoopPlanner
     from wgps.evaluate.trials import run_trials
@@ -252,7 +275,7 @@ def test_evaluate_writes_tables_and_reports_unholdable(untrained_policy):
     root = untrained_policy
     out = root / "out"
     args = ["--policy", str(root / "run"), "--objects", f"cylinder,{root / 'crate.stl'}", "--trials", "2"]
-    args += ["--pose-error", "0,0.03", "--out", str(out), *TINY]
+    args += ["--pose-error", "0,0.03", "--random-colours", "--out", str(out), *TINY]
     r = evaluate(*args)
     assert r.returncode == 0, r.stderr[-3000:]
     for name in (
@@ -263,17 +286,19 @@ def test_evaluate_writes_tables_and_reports_unholdable(untrained_policy):
     table = (out / "success.md").read_text()
     assert "open-loop planner" in table and "run" in table
     assert "cannot grasp" in table and "too large for the gripper" in table  # the crate is reported, not skipped
+    assert "cylinder (random colours)" in table and "sees no image" in table
     rob = (out / "robustness.csv").read_text()
     assert "image blanked" in rob and rob.count("\n") == 1 + 2 * 3
-    # every trial of every measured cell, with its reason: 2 success cells + 6 robustness cells, 2 trials each
+    # every trial of every measured cell, with its reason: 3 success cells (the policy's on the cylinder in
+    # random colours among them) + 6 robustness cells, 2 trials each
     trials_csv = (out / "trials.csv").read_text().splitlines()
-    assert len(trials_csv) == 1 + 8 * 2 and trials_csv[0].startswith("variant,object,pose_error_m,trial,success,reason")
+    assert len(trials_csv) == 1 + 9 * 2 and trials_csv[0].startswith("variant,object,pose_error_m,trial,success,reason")
     # an 8-step episode reaches nothing: the planner's and the untrained policy's trials are all misses
     assert all(line.split(",")[5] in ("missed", "pushed away") for line in trials_csv[1:])
     # run again: every result comes from cells.json, the tables are the same
     r2 = evaluate(*args)
     assert r2.returncode == 0, r2.stderr[-3000:]
-    assert "(0 results measured, 8 reused" in r2.stdout
+    assert "(0 results measured, 9 reused" in r2.stdout
     assert (out / "success.md").read_text() == table and (out / "robustness.csv").read_text() == rob
 
 

@@ -20,6 +20,8 @@ from wgps.files import atomic_write, code_version
 
 #: Suffix of a variant's name whose image is blanked (part of the cell key).
 BLANKED = "(image blanked)"
+#: Suffix of an object's column whose object is drawn in random colours (``--random-colours``).
+RECOLOURED = "(random colours)"
 
 
 class CellCache:
@@ -79,15 +81,17 @@ class ObjectTrials:
         # The code is part of the key: a changed world, planner or judgement must not reuse old cells.
         self.key = (_world_digest(cfg), _object_digest(cfg.scene.object), trial_settings, code_version())
 
-    def cell_key(self, name: str, digest: str, offset: float | None) -> str:
-        """The key of variant ``name`` (``digest`` says what it is) at pose error ``offset``."""
-        return _digest(self.key, digest, name.endswith(BLANKED), offset)
+    def cell_key(self, name: str, digest: str, offset: float | None, recoloured: bool = False) -> str:
+        """The key of variant ``name`` (``digest`` says what it is) at pose error ``offset``, the object in
+        its own colour or (``recoloured``) in the random colours of ``--random-colours``."""
+        parts = (self.key, digest, name.endswith(BLANKED), offset) + (("random colours",) if recoloured else ())
+        return _digest(*parts)
 
     def cached(self, key: str) -> list[dict] | None:
         """The cell's trials (:meth:`TrialResult.per_trial`) if it was measured, else None."""
         return self.cache.get(key)
 
-    def job(self, controller, pose_error=None, recorder_path=None):
+    def job(self, controller, pose_error=None, recorder_path=None, colours=None):
         """The :class:`~wgps.workers.Job` that measures a cell: the trials act noise-free, so its seed is unused."""
         from wgps.workers import Job
 
@@ -100,6 +104,7 @@ class ObjectTrials:
             seed=(0,),
             noisy=False,
             pose_error=pose_error,
+            colours=colours,
             recording=recorder_path,
             catch=True,
         )

@@ -18,6 +18,10 @@ too flat, out of reach) is reported in its cells, not skipped.
 label: a catalogue name, or a path's file stem (other characters than letters, digits, ``-`` and
 ``_`` replaced by ``_``, made unique with ``_2``, ``_3``...).
 
+``--random-colours`` runs each policy once more on each object, drawn in a random colour per trial
+(any hue and saturation, brightness >= 0.25; the same placements), in a column ``<object> (random
+colours)``: a policy that finds the object, not its colour, keeps its rate there.
+
 ``--pose-error`` gives the planner (and so the policy's target points) an object position wrong
 by each offset [m] in a random direction on the table; success against offset for each policy,
 for the same policy with its image blanked, and for the open-loop baseline, in
@@ -46,7 +50,7 @@ import numpy as np
 from wgps.config import WorldConfig, apply_overrides, from_dict, split_cli_overrides, to_dict, with_object
 from wgps.errors import WgpsError, cli_main
 from wgps.evaluate.baselines import PLANNER, BlankedImage, OpenLoopPlanner
-from wgps.evaluate.cache import BLANKED, CellCache, ObjectTrials, file_digest
+from wgps.evaluate.cache import BLANKED, RECOLOURED, CellCache, ObjectTrials, file_digest
 from wgps.evaluate.reports import write_diagnostics, write_robustness, write_success_table
 from wgps.files import writable_folder
 from wgps.policy.policy import camera_mismatch, load_policy, policy_file
@@ -100,6 +104,8 @@ class _Cell:
     error: np.ndarray | None
     """[trials, 3] position errors given to the planner [m], or None."""
     rec: Path | None
+    colours: np.ndarray | None = None
+    """[trials, 3] the colour (sRGB) the object is drawn in per trial, or None: its own."""
     per_trial: list[dict] | None = None
     failure: Exception | None = None
 
@@ -131,6 +137,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--spread", type=float, default=0.05, help="placement offsets up to this many metres in x and y")
     p.add_argument("--pose-error", default=None, help="comma-separated offsets [m] of the given object position")
     p.add_argument("--robust-objects", default=None, help="objects of --objects for --pose-error (default: the first)")
+    p.add_argument(
+        "--random-colours",
+        action="store_true",
+        help="also run each policy with each object drawn in a random colour per trial (column '<object> "
+        "(random colours)'), to see whether it finds the object or its colour",
+    )
     p.add_argument("--no-baseline", action="store_true", help="leave out the open-loop planner")
     p.add_argument("--out", type=Path, default=Path("runs/evaluate"))
     p.add_argument(
@@ -174,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     from wgps.recording import recording_path
     from wgps.scene.parts import check_objects
     from wgps.scene.stage import load_task
-    from wgps.world import random_conditions
+    from wgps.world import random_colours, random_conditions
 
     check_objects(objects, base_cfg.scene)
     view = load_task(base_cfg.scene).camera.view() if policies else None  # the planner sees no image
@@ -191,6 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(learner_threads())
     rng = np.random.default_rng(args.seed)
     conditions = random_conditions(args.trials, args.spread, rng)
+    colours = random_colours(args.trials, 1.0, np.random.default_rng(args.seed + 2000)) if args.random_colours else None
     # (name, controller, digest of what it is): the digest keys the cache
     variants = [(name, pol, file_digest(policy_file(run))) for (name, pol, _), run in zip(policies, args.policy)]
     if not args.no_baseline:
@@ -206,6 +219,13 @@ def main(argv: list[str] | None = None) -> int:
         for name, pol, digest in variants:
             rec = recording_path(args.record, name, label) if args.record else None
             cells.append(_Cell(label, False, name, trials, trials.cell_key(name, digest, None), pol, None, None, rec))
+        if colours is not None:
+            for name, pol, digest in variants:
+                if name != PLANNER:  # the planner sees no image: its row says so
+                    key = trials.cell_key(name, digest, None, recoloured=True)
+                    cells.append(
+                        _Cell(f"{label} {RECOLOURED}", False, name, trials, key, pol, None, None, None, colours)
+                    )
         if obj in robust_objects and offsets:
             for offset in offsets:
                 err = _pose_errors(args.trials, offset, np.random.default_rng(args.seed + 1000 + int(1e4 * offset)))
@@ -226,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for i in range(0, len(todo), pool.workers):  # a batch per round: each cell is kept as soon as it is measured
             batch = todo[i : i + pool.workers]
-            for c, r in zip(batch, pool.run([c.trials.job(c.controller, c.error, c.rec) for c in batch])):
+            for c, r in zip(batch, pool.run([c.trials.job(c.controller, c.error, c.rec, c.colours) for c in batch])):
                 c.failure = r.error
                 if r.error is None:
                     c.per_trial = r.trials.per_trial()
@@ -238,9 +258,10 @@ def main(argv: list[str] | None = None) -> int:
     ungraspable = {c.label: c.failure for c in cells if not c.robust and isinstance(c.failure, GraspError)}
     rows, robust = [], []
     for c in cells:
-        if c.label in ungraspable:
+        drawn = c.label.removesuffix(f" {RECOLOURED}")  # the object, in whichever colour
+        if drawn in ungraspable:
             if not c.robust:
-                note = f"cannot grasp: {ungraspable[c.label]}"
+                note = f"cannot grasp: {ungraspable[drawn]}"
                 rows.append({"policy": c.name, "object": c.label, "successes": 0, "trials": 0, "note": note})
         elif c.failure is not None and c.robust:
             raise c.failure
@@ -270,6 +291,17 @@ def main(argv: list[str] | None = None) -> int:
                 }
             )
     bar.close()
+    if colours is not None and not args.no_baseline:
+        for label in labels.values():
+            rows.append(
+                {
+                    "policy": PLANNER,
+                    "object": f"{label} {RECOLOURED}",
+                    "successes": 0,
+                    "trials": 0,
+                    "note": "sees no image",
+                }
+            )
     table = write_success_table(rows, args.out)
     print(table)
     if robust:
