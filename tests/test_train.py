@@ -165,7 +165,9 @@ def test_mdgps_smoke_resume_and_policy(tmp_path):
     import torch
 
     keys = ("mean_cost", "final_eef_distance_m", "kl", "sstep_loss", "sampled_from", "conv_trained")
-    full, split = _resume_equals_uninterrupted(tmp_path, tiny_mdgps(tmp_path / "vision"), keys)
+    # every sample in a random colour: a resume that redrew iteration 0's colours would see other images
+    args = tiny_mdgps(tmp_path / "vision") + ["--algorithm.random_colours", "1"]
+    full, split = _resume_equals_uninterrupted(tmp_path, args, keys)
     assert [r[-1] for r in _rows(full, keys)] == ["False", "True"]  # frozen conv, then full training
     for name in (
         "metrics.csv",

@@ -464,9 +464,9 @@ class Algorithm:
         self.pose_rng.bit_generator.state = state["pose_rng"]
         if "condition_rng" in state:  # checkpoints written before conditions were drawn per iteration lack it
             self.condition_rng.bit_generator.state = state["condition_rng"]
+            self.active = list(state["active"])
         if "colour_rng" in state:  # checkpoints written before random colours in training lack it
             self.colour_rng.bit_generator.state = state["colour_rng"]
-            self.active = list(state["active"])
 
 
 def _portable(obj: str) -> str:
