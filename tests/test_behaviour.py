@@ -75,6 +75,9 @@ RUNS = {
         "2",
         "--algorithm.frozen_conv_iterations",
         "1",
+        # the objects in their own colours, as when it was recorded (random colours: test_train's resume test)
+        "--algorithm.random_colours",
+        "0",
         *SHORT,
         "--algorithm.samples_per_condition",
         "2",
