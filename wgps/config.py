@@ -319,7 +319,8 @@ class AlgorithmConfig:
     random_colours: Annotated[float, Range(ge=0, le=1)] = 0.0
     """MDGPS: share of the training samples whose object the camera sees in a random colour (any hue and
     saturation, brightness >= 0.25; one per sample), so the policy cannot take an object's colour for where
-    it is; the controllers and the cost never see colour. 0: every object in its own colour."""
+    it is; the controllers and the cost never see colour. 0: every object in its own colour. The default set
+    takes 1 (0.5 did less); the all-primitives set was worse at 0.5 (results/random_colours)."""
 
 
 @dataclass
