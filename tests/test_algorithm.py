@@ -191,16 +191,16 @@ def test_random_colours_reach_the_training_jobs_alone(monkeypatch):
         algo.draw_conditions()
         with pytest.raises(Stop):
             algo.run_jobs(itr)
-        return algo, jobs
+        return jobs
 
-    algo, jobs = jobs_of(0.5, 0)
+    jobs = jobs_of(0.5, 0)
     colours = np.concatenate([job.colours for job in jobs])
     assert colours.shape == (sum(len(job.placements) for job in jobs), 3)
     random = np.isfinite(colours).all(axis=1)
     assert random.any() and not random.all() and (np.isnan(colours[~random])).all()
     assert (colours[random] >= 0).all() and (colours[random] <= 1).all()
-    assert all(job.colours is None for job in jobs_of(0.5, None)[1])
-    assert all(job.colours is None for job in jobs_of(0.0, 0)[1])
+    assert all(job.colours is None for job in jobs_of(0.5, None))
+    assert all(job.colours is None for job in jobs_of(0.0, 0))
 
 
 def test_mdgps_reuses_the_feature_points_its_policy_sampled_with(monkeypatch):

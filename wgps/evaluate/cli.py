@@ -255,13 +255,13 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         pool.close()
     # An object the planner cannot grasp is a row per variant with the reason, and has no robustness cells.
-    ungraspable = {c.label: c.failure for c in cells if not c.robust and isinstance(c.failure, GraspError)}
+    # Keyed by the object's trials, which its cells in every colour share.
+    ungraspable = {c.trials: c.failure for c in cells if not c.robust and isinstance(c.failure, GraspError)}
     rows, robust = [], []
     for c in cells:
-        drawn = c.label.removesuffix(f" {RECOLOURED}")  # the object, in whichever colour
-        if drawn in ungraspable:
+        if c.trials in ungraspable:
             if not c.robust:
-                note = f"cannot grasp: {ungraspable[drawn]}"
+                note = f"cannot grasp: {ungraspable[c.trials]}"
                 rows.append({"policy": c.name, "object": c.label, "successes": 0, "trials": 0, "note": note})
         elif c.failure is not None and c.robust:
             raise c.failure
