@@ -8,11 +8,13 @@ import pytest
 from wgps.config import WorldConfig, load_config
 from wgps.errors import WgpsError
 from wgps.policy.vision import (
+    FINGER_SWAP,
     bf16_native,
     check_objects,
     dataset_dir,
     generate_dataset,
     load_dataset,
+    nearer_finger_order,
     train_vision,
 )
 
@@ -65,6 +67,45 @@ def test_points_out_of_view_play_no_part_in_training(one_torch_thread):
     # Without the mask the same garbage changes the net.
     net_c, _ = train_vision(images, garbage, epochs=3, batch_size=8, progress=False)
     assert not torch.equal(net_c.state_dict()["head.0.weight"], net_a.state_dict()["head.0.weight"])
+
+
+def test_finger_swap_ignores_which_finger_is_which(one_torch_thread):
+    """With ``finger_swap``, labels whose finger points are swapped in a random half of the images (an order
+    the image cannot tell) make the same net as the labels as drawn; without it they make another."""
+    import torch
+
+    images, labels = _squares(40)
+    turned = np.random.default_rng(2).uniform(size=40) < 0.5
+    points = labels.reshape(-1, 6, 3).copy()
+    points[turned] = points[turned][:, FINGER_SWAP]
+    swapped = points.reshape(-1, 18)
+    (net_a, m_a), (net_b, m_b) = (
+        train_vision(images, y, epochs=3, batch_size=8, progress=False, finger_swap=True) for y in (labels, swapped)
+    )
+    for key, value in net_a.state_dict().items():
+        assert torch.equal(value, net_b.state_dict()[key]), key
+    assert m_a["train_loss"] == m_b["train_loss"]
+    assert m_a["test_object_error_swap_cm"] == m_b["test_object_error_swap_cm"]
+    net_c, _ = train_vision(images, swapped, epochs=3, batch_size=8, progress=False)
+    assert not torch.equal(net_c.state_dict()["head.0.weight"], net_a.state_dict()["head.0.weight"])
+
+
+def test_nearer_finger_order():
+    rng = np.random.default_rng(0)
+    label = rng.normal(size=(3, 6, 3))
+    seen = np.ones((3, 6), bool)
+    pred = label.copy()
+    pred[1, 3:] = label[1, [3, 5, 4]]  # the object's fingers the other way round
+    pred[2, :3] = label[2, [0, 2, 1]] + 0.01  # the gripper's, nearly
+    nearer, nearer_seen = nearer_finger_order(pred, label, seen)
+    assert np.allclose(nearer[0], label[0]) and np.allclose(nearer[1], pred[1])
+    assert np.allclose(nearer[2, :3], label[2, [0, 2, 1]]) and np.allclose(nearer[2, 3:], label[2, 3:])
+    # A finger out of view counts for neither order; its flag follows its point.
+    seen[0, 1] = False
+    pred = label[:, FINGER_SWAP].copy()
+    pred[0, 2] += 10.0  # far off, but it is the point of the unseen finger once swapped
+    nearer, nearer_seen = nearer_finger_order(pred, label, seen)
+    assert np.allclose(nearer[0, :3], label[0, [0, 2, 1]]) and nearer_seen[0, :3].tolist() == [True, True, False]
 
 
 def test_camera_in_view():

@@ -388,6 +388,10 @@ class VisionConfig:
     loss or the held-out errors: the net cannot see them, and the policy knows its arm from q. Its effect
     depends on the training set (results/vision_mask, 3 seeds each, paired): all primitives better (novel
     objects 133 -> 159 of 180 grasps), cylinder_cube worse (292 -> 221 of 360); on in mdgps_primitives.toml."""
+    finger_swap: bool = False
+    """The loss takes each label triple's two finger points in whichever order fits the prediction better: a
+    parallel gripper turned half a turn is the same grasp, and a box's posture swaps them at a yaw the image
+    cannot tell (without it the side points there are ~4 cm off, against 1.5 cm at other yaws)."""
     precision: Literal["auto", "bf16", "fp32"] = "fp32"
     """Number format of the conv layers while training; "auto" is bf16 where the CPU has it natively (2-4x
     faster there, but its net placed the grasp centres up to 1.2 cm worse: fp32 by default)."""

@@ -47,6 +47,9 @@ REACH_FRACTION = 0.5
 REACH_NOISE = 0.25
 #: Half-range [m] of the random object placements.
 PLACE_SPREAD = 0.12
+#: The label's 6 points with each triple's finger points swapped (the gripper's 1 and 2, the grasping
+#: posture's 4 and 5): the same parallel-gripper grasp turned half a turn about its approach.
+FINGER_SWAP = [0, 2, 1, 3, 5, 4]
 
 
 def generate_dataset(
@@ -119,6 +122,19 @@ def load_dataset(out: Path) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(images), np.concatenate(labels)
 
 
+def nearer_finger_order(pred: np.ndarray, label: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``label`` [N, 6, 3] and ``seen`` [N, 6] with each triple's finger points in the order nearer ``pred``
+    [N, 6, 3] over its points in view (see :data:`FINGER_SWAP`)."""
+    label, seen = label.copy(), seen.copy()
+    ordered = np.linalg.norm(pred - label, axis=-1) * seen
+    swapped = np.linalg.norm(pred - label[:, FINGER_SWAP], axis=-1) * seen[:, FINGER_SWAP]
+    for t in (slice(0, 3), slice(3, 6)):
+        better = swapped[:, t].sum(1) < ordered[:, t].sum(1)
+        label[better, t] = label[:, FINGER_SWAP][better, t]
+        seen[better, t] = seen[:, FINGER_SWAP][better, t]
+    return label, seen
+
+
 def load_conv1(net, path: Path) -> None:
     import torch
 
@@ -149,6 +165,7 @@ def train_vision(
     progress: bool = True,
     bf16: bool = False,
     visible: np.ndarray | None = None,
+    finger_swap: bool = False,
 ):
     """Train :class:`VisionNet` (Adam with a cosine-decayed rate, MSE on normalised labels); returns (net,
     metrics with held-out error [cm], measured in float32 as the policy runs the layers).
@@ -156,6 +173,8 @@ def train_vision(
     ``bf16`` trains the conv layers in bfloat16 (see :class:`~wgps.policy.networks.ConvEncoder`).
     ``visible`` [N, 6] bool marks the label points the image shows; the others add nothing to the loss or
     to the held-out errors (``test_gripper_error_all_cm`` keeps the error over every gripper point).
+    ``finger_swap`` lets the loss take each triple's finger points in either order (see
+    :data:`FINGER_SWAP`); the ``*_swap_cm`` errors are measured so, the others in the label's order.
     """
     import torch
 
@@ -180,6 +199,9 @@ def train_vision(
     hi = torch.where(seen_train, y[train], -inf).max(0).values
     never = ~seen_train.any(0)
     lo[never], hi[never] = y[train][:, never].min(0).values, y[train][:, never].max(0).values
+    swap = torch.as_tensor(np.ravel([[3 * k, 3 * k + 1, 3 * k + 2] for k in FINGER_SWAP]))  # [18]
+    if finger_swap:  # either finger's label may land on either output: one scale for both
+        lo, hi = torch.minimum(lo, lo[swap]), torch.maximum(hi, hi[swap])
     span = (hi - lo) + 1e-3
     net.label_mean.copy_(lo - 0.1 * span)
     net.label_std.copy_(1.2 * span)
@@ -200,7 +222,11 @@ def train_vision(
             idx = train[i : i + batch_size]
             pred = net(images_to_tensor(images[idx]), bf16)
             w = weight[idx]
-            loss = torch.sum(w * (pred - (y[idx] - net.label_mean) / net.label_std) ** 2) / w.sum().clamp(min=1.0)
+            sq = w * (pred - (y[idx] - net.label_mean) / net.label_std) ** 2  # [B, 18]
+            if finger_swap:
+                sq_swapped = w[:, swap] * (pred - (y[idx][:, swap] - net.label_mean) / net.label_std) ** 2
+                sq = torch.minimum(sq.reshape(-1, 2, 9).sum(-1), sq_swapped.reshape(-1, 2, 9).sum(-1))
+            loss = sq.sum() / w.sum().clamp(min=1.0)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -211,11 +237,17 @@ def train_vision(
         pred = torch.cat([net.predict(images_to_tensor(images[test[i : i + 64]])) for i in range(0, len(test), 64)])
         err = (pred - y[test]).reshape(-1, 6, 3).norm(dim=-1)  # per point [m]
     seen = weight[test, ::3] > 0  # [n_test, 6]
+    label_swap, seen_swap = nearer_finger_order(
+        pred.numpy().reshape(-1, 6, 3), y[test].numpy().reshape(-1, 6, 3), seen.numpy()
+    )
+    err_swap = np.linalg.norm(pred.numpy().reshape(-1, 6, 3) - label_swap, axis=-1)
     metrics = {
         "train_loss": losses,
         "test_images": int(n_test),
         "test_gripper_error_cm": float(100 * err[:, :3][seen[:, :3]].mean()),
         "test_object_error_cm": float(100 * err[:, 3:][seen[:, 3:]].mean()),
+        "test_gripper_error_swap_cm": float(100 * err_swap[:, :3][seen_swap[:, :3]].mean()),
+        "test_object_error_swap_cm": float(100 * err_swap[:, 3:][seen_swap[:, 3:]].mean()),
         "test_gripper_error_all_cm": float(100 * err[:, :3].mean()),
         "test_gripper_seen_share": float(seen[:, :3].float().mean()),
     }
@@ -283,6 +315,8 @@ def pretrained_vision(cfg: WorldConfig, progress: bool = True):
     recipe = (v.epochs, v.batch_size, v.lr, str(conv1), "cosine", bf16)
     if v.mask_unseen:  # the nets trained before the mask keep their names
         recipe += ("mask_unseen",)
+    if v.finger_swap:
+        recipe += ("finger_swap",)
     net_path = data_dir / f"vision_{_key(*recipe)}.pt"
     seconds = {"dataset": 0.0, "vision": 0.0}
     t0 = time.perf_counter()
@@ -308,6 +342,7 @@ def pretrained_vision(cfg: WorldConfig, progress: bool = True):
         progress=progress,
         bf16=bf16,
         visible=visible,
+        finger_swap=v.finger_swap,
     )
     seconds["vision"] = time.perf_counter() - t1
     metrics.update(images=int(len(images)), train_seconds=seconds["vision"], bf16=bf16)
@@ -347,6 +382,8 @@ def check_objects(
         pred, label = np.concatenate(pred), np.concatenate(label)
         err = np.linalg.norm(pred - label, axis=-1)
         seen = label_points_in_view(cfg, label.reshape(-1, 18), camera) if camera else np.ones(err.shape, bool)
+        label_swap, seen_swap = nearer_finger_order(pred, label, seen)
+        err_swap = np.linalg.norm(pred - label_swap, axis=-1)
         centre = np.linalg.norm((pred[:, 3:] - label[:, 3:]).mean(axis=1)[:, :2], axis=-1)
         rows.append(
             {
@@ -354,6 +391,7 @@ def check_objects(
                 "images": len(err),
                 "gripper_error_cm": float(100 * err[:, :3][seen[:, :3]].mean()),
                 "object_error_cm": float(100 * err[:, 3:][seen[:, 3:]].mean()),
+                "object_error_swap_cm": float(100 * err_swap[:, 3:][seen_swap[:, 3:]].mean()),
                 "object_centre_xy_cm": float(100 * centre.mean()),
             }
         )
@@ -400,8 +438,13 @@ def main(argv: list[str] | None = None) -> int:
         f"vision net: held-out error gripper {metrics['test_gripper_error_cm']:.2f} cm"
         + (f" (points in the image; {every:.2f} cm over all)" if every is not None else "")
         + f", object "
-        f"{metrics['test_object_error_cm']:.2f} cm "
-        f"({metrics['images']} images; dataset {seconds['dataset']:.0f} s, training "
+        f"{metrics['test_object_error_cm']:.2f} cm"
+        + (
+            f" ({metrics['test_object_error_swap_cm']:.2f} cm taking the finger points in either order) "
+            if "test_object_error_swap_cm" in metrics
+            else " "
+        )
+        + f"({metrics['images']} images; dataset {seconds['dataset']:.0f} s, training "
         f"{metrics['train_seconds']:.0f} s); kept in {cfg.vision.dir}"
     )
     if args.check:
@@ -409,12 +452,15 @@ def main(argv: list[str] | None = None) -> int:
 
         with tempfile.TemporaryDirectory() as tmp:
             rows = check_objects(net, cfg, args.check.split(","), args.check_images, Path(tmp))
-        print("| object | images | gripper error [cm] | object error [cm] | object centre, table plane [cm] |")
-        print("|---|---|---|---|---|")
+        print(
+            "| object | images | gripper error [cm] | object error [cm] | object error, either finger order [cm] "
+            "| object centre, table plane [cm] |"
+        )
+        print("|---|---|---|---|---|---|")
         for r in rows:
             print(
                 f"| {r['object']} | {r['images']} | {r['gripper_error_cm']:.2f} | {r['object_error_cm']:.2f} "
-                f"| {r['object_centre_xy_cm']:.2f} |"
+                f"| {r['object_error_swap_cm']:.2f} | {r['object_centre_xy_cm']:.2f} |"
             )
     return 0
 
