@@ -154,6 +154,13 @@ def load_conv1(net, path: Path) -> None:
         conv1.weight.copy_(weight)
 
 
+def held_out_split(n_images: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(held-out, training) image indices: a tenth held out, drawn by ``rng`` (seeded with the config's seed)."""
+    order = rng.permutation(n_images)
+    n_test = max(1, n_images // 10)
+    return order[:n_test], order[n_test:]
+
+
 def train_vision(
     images: np.ndarray,
     labels: np.ndarray,
@@ -182,9 +189,8 @@ def train_vision(
 
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    order = rng.permutation(len(images))
-    n_test = max(1, len(images) // 10)
-    test, train = order[:n_test], order[n_test:]
+    test, train = held_out_split(len(images), rng)
+    n_test = len(test)
     net = VisionNet(images.shape[1])
     if conv1_init is not None:
         load_conv1(net, conv1_init)
