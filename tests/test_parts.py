@@ -23,7 +23,7 @@ from wgps.scene import parts
 from wgps.scene.objects import resolve_object
 from wgps.scene.stage import load_task
 
-SETS = {f"parts-{s}": PROJECT_ROOT / "scenes" / "parts" / s for s in ("dev", "test", "primitives")}
+SETS = {f"parts-{s}": PROJECT_ROOT / "scenes" / "parts" / s for s in ("dev", "test", "primitives", "vision")}
 
 
 def manifest_entries() -> list[tuple[str, dict]]:
@@ -55,7 +55,7 @@ def usd_mesh(path: Path) -> tuple[trimesh.Trimesh, float]:
 
 
 def test_sets_are_listed_and_complete():
-    assert parts.part_sets() == ["parts-dev", "parts-primitives", "parts-test"]
+    assert parts.part_sets() == ["parts-dev", "parts-primitives", "parts-test", "parts-vision"]
     paths = parts.part_set("parts-test")
     assert len(paths) == 2 * len(parts.FAMILIES)
     assert all(p.suffix == ".usda" and p.is_file() and p.with_suffix(".stl").is_file() for p in paths)
@@ -64,7 +64,8 @@ def test_sets_are_listed_and_complete():
     assert not dev & {p.stem for p in paths}, "the two sets must not share file names"
     expanded = parts.expand_objects(["cylinder", "parts-test", "a/b.stl"])
     assert expanded[0] == "cylinder" and expanded[-1] == "a/b.stl" and len(expanded) == len(paths) + 2
-    with pytest.raises(parts.PartError, match="unknown part set 'parts-nope'.*parts-dev, parts-primitives, parts-test"):
+    known = "parts-dev, parts-primitives, parts-test, parts-vision"
+    with pytest.raises(parts.PartError, match=f"unknown part set 'parts-nope'.*{known}"):
         parts.part_set("parts-nope")
     boxes = parts.part_set("parts-primitives:box")
     assert len(boxes) == 4 and {parts.part_info(p)["family"] for p in boxes} == {"box"}
@@ -116,7 +117,8 @@ def test_tool_is_deterministic_and_the_sets_are_up_to_date(tmp_path, capsys):
 
 @pytest.mark.parametrize(("set_name", "entry"), ENTRIES, ids=[e["name"] for _, e in ENTRIES])
 def test_part_is_plausible_and_loads(set_name, entry):
-    assert len(ENTRIES) == 4 * len(parts.FAMILIES) + 4 * len(parts.PRIMITIVE_FAMILIES), "run python tools/make_parts.py"
+    per_set = {f"parts-{s}": parts.SET_COUNTS[s] * len(parts.SET_FAMILIES[s]) for s in parts.SET_SEEDS}
+    assert len(ENTRIES) == sum(per_set.values()), "run python tools/make_parts.py"
     usd = SETS[set_name] / f"{entry['name']}.usda"
     stl = usd.with_suffix(".stl")
     mesh = trimesh.load_mesh(stl)  # processed: the STL's per-face vertices welded

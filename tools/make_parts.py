@@ -1,14 +1,14 @@
 #!/usr/bin/env python
-"""Generate the procedural test parts in ``scenes/parts/`` (a development set and a test set).
+"""Generate the procedural parts in ``scenes/parts/`` (a development set, a test set and two of primitives).
 
-    python tools/make_parts.py [--set dev|test] [--count N] [--seed S] [--out scenes/parts]
+    python tools/make_parts.py [--set dev|test|primitives|vision] [--count N] [--seed S] [--out scenes/parts]
 
 Writes ``OUT/<set>/<set>_<family>_<k>.stl`` and ``.usda`` for k < N of every family of the set
 (dev and test: nut, washer, flange, bolt, gear, bracket, blob, N = 2; primitives: cylinder, box,
-sphere of varied size, N = 4) and ``OUT/<set>/manifest.json`` (name, family,
+sphere of varied size, N = 4; vision: the same families, N = 16) and ``OUT/<set>/manifest.json`` (name, family,
 variant, size [m], mass [kg], density [kg/m^3], volume, seed, parameters). Without ``--set`` every
-set is written, each from its own seed (dev 1, test 2, primitives 3); ``--seed`` needs ``--set``. The families,
-their parameter ranges and how the mass is kept in 20-300 g are described in
+set is written, each from its own seed (dev 1, test 2, primitives 3, vision 4); ``--seed`` needs ``--set``.
+The families, their parameter ranges and how the mass is kept in 20-300 g are described in
 :mod:`wgps.scene.parts`. The output is deterministic: re-running leaves the files byte-identical.
 Select a set by name elsewhere: ``python -m wgps.demo --objects parts-test``.
 """

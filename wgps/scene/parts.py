@@ -33,6 +33,10 @@ The ``primitives`` set (``parts-primitives``, seed 3, 4 per family) is what poli
   20-300 g mass rule. Cylinders and boxes stay standing as drawn; a ball is set down on a face (its
   most probable resting pose, :func:`rest`), or it rolls away.
 
+The ``vision`` set (``parts-vision``, seed 4, 16 per family) holds more primitives of the same
+kinds, ranges and colours, for vision pre-training data sets that show more shapes and colours than
+the policies train on (``vision.objects``).
+
 Sizes and masses. A part's parameters are drawn uniformly in its family's ranges; it is then put in
 its most stable resting pose (:func:`rest`) and kept only if it is 10-100 mm across (the larger
 horizontal side), 5-100 mm tall, every side >= 5 mm, and its volume V lets a material density in
@@ -71,10 +75,10 @@ FAMILIES = ("nut", "washer", "flange", "bolt", "gear", "bracket", "blob")
 PRIMITIVE_FAMILIES = ("cylinder", "box", "sphere")
 ALL_FAMILIES = FAMILIES + PRIMITIVE_FAMILIES
 #: Default seeds of the checked-in sets.
-SET_SEEDS = {"dev": 1, "test": 2, "primitives": 3}
+SET_SEEDS = {"dev": 1, "test": 2, "primitives": 3, "vision": 4}
 #: The families of each set, and its default count per family.
-SET_FAMILIES = {"dev": FAMILIES, "test": FAMILIES, "primitives": PRIMITIVE_FAMILIES}
-SET_COUNTS = {"dev": 2, "test": 2, "primitives": 4}
+SET_FAMILIES = {"dev": FAMILIES, "test": FAMILIES, "primitives": PRIMITIVE_FAMILIES, "vision": PRIMITIVE_FAMILIES}
+SET_COUNTS = {"dev": 2, "test": 2, "primitives": 4, "vision": 16}
 
 #: Larger horizontal side [m] of a generated part in its resting pose.
 ACROSS_RANGE = (0.010, 0.100)
