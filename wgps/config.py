@@ -374,7 +374,8 @@ class VisionConfig:
     images: Annotated[int, Range(ge=2)] = 3000
     """Images in the dataset (its objects at random placements, arm at random or reaching)."""
     objects: list[str] = field(default_factory=lambda: ["cylinder", "cube", "sphere", "parts-primitives"])
-    """Objects of the dataset, the images split evenly (catalogue names, mesh paths, part sets)."""
+    """Objects of the dataset, the images split evenly (catalogue names, mesh paths, part sets). Adding
+    the 48 of "parts-vision" read unseen parts better and the policy on it grasped worse (results/vision_shapes)."""
     random_colours: Annotated[float, Range(ge=0, le=1)] = 0.0
     """Share of the images with the object in a random colour (any hue and saturation); 0.5 measured no gain."""
     epochs: Annotated[int, Range(ge=1)] = 40

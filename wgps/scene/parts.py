@@ -35,7 +35,9 @@ The ``primitives`` set (``parts-primitives``, seed 3, 4 per family) is what poli
 
 The ``vision`` set (``parts-vision``, seed 4, 16 per family) holds more primitives of the same
 kinds, ranges and colours, for vision pre-training data sets that show more shapes and colours than
-the policies train on (``vision.objects``).
+the policies train on (``vision.objects``). Measured once (results/vision_shapes): a net pre-trained
+with them placed unseen parts' grasp centres nearer, and the all-primitives policy on it grasped worse,
+so no config uses them.
 
 Sizes and masses. A part's parameters are drawn uniformly in its family's ranges; it is then put in
 its most stable resting pose (:func:`rest`) and kept only if it is 10-100 mm across (the larger
