@@ -320,7 +320,8 @@ class AlgorithmConfig:
     """MDGPS: share of the training samples whose object the camera sees in a random colour (any hue and
     saturation, brightness >= 0.25; one per sample), so the policy cannot take an object's colour for where
     it is; the controllers and the cost never see colour. 0: every object in its own colour. The default set
-    takes 1 (0.5 did less); the all-primitives set was worse at 0.5 (results/random_colours)."""
+    takes 1 (0.5 did less); so does the all-primitives set, with the conv layers trained in its last 3
+    iterations (with all 18 frozen it was worse at 0.5 and a trade at 1; results/random_colours)."""
 
 
 @dataclass
