@@ -24,7 +24,7 @@ import torch
 from wgps.config import WorldConfig, load_config
 from wgps.grasp.planner import PREFERRED_CLOSING
 from wgps.policy.networks import VisionNet, images_to_tensor
-from wgps.policy.vision import held_out_split, label_points_in_view, load_dataset, nearer_finger_order
+from wgps.policy.vision import held_out_split, label_points_in_view, load_dataset, point_errors, shard_object
 
 
 def main() -> None:
@@ -35,9 +35,9 @@ def main() -> None:
     images, labels = load_dataset(args.dataset)
     names = json.loads((args.dataset / "complete.json").read_text())["shards"]
     objects = []
-    for name in names:  # <object index>_<object>_<first image>.npz, in load order
+    for name in names:  # in load order
         with np.load(args.dataset / name) as z:
-            objects += [name.split("_", 1)[1].rsplit("_", 1)[0]] * len(z["labels"])
+            objects += [shard_object(name)] * len(z["labels"])
     test, _ = held_out_split(len(images), np.random.default_rng(args.seed))
     label = labels[test].reshape(-1, 6, 3).astype(np.float64)
     seen = label_points_in_view(load_config(WorldConfig), labels[test])
@@ -53,10 +53,8 @@ def main() -> None:
             pred = np.concatenate(
                 [net.predict(images_to_tensor(images[test[i : i + 64]])).numpy() for i in range(0, len(test), 64)]
             ).reshape(-1, 6, 3)
-        err = 100 * np.linalg.norm(pred - label, axis=-1)
-        swapped, seen_swapped = nearer_finger_order(pred, label, seen)
-        err_swap = 100 * np.linalg.norm(pred - swapped, axis=-1)
-        centre = 100 * np.linalg.norm((pred[:, 3:] - label[:, 3:]).mean(1)[:, :2], axis=1)
+        err, err_swap, seen_swapped, centre = point_errors(pred, label, seen)
+        err, err_swap, centre = 100 * err, 100 * err_swap, 100 * centre  # [cm]
         own = {k: round(saved["metrics"][k], 2) for k in ("test_gripper_error_cm", "test_object_error_cm")}
         print(f"\n## {path.name} (as trained: {own})\n")
         print(

@@ -135,6 +135,24 @@ def nearer_finger_order(pred: np.ndarray, label: np.ndarray, seen: np.ndarray) -
     return label, seen
 
 
+def point_errors(
+    pred: np.ndarray, label: np.ndarray, seen: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Errors [m] of ``pred`` against ``label`` [N, 6, 3]: per point in the label's finger order [N, 6], per
+    point in the order nearer ``pred`` [N, 6] with its ``seen`` flags [N, 6], and of the grasp centre (the
+    mean object point) in the table plane [N]."""
+    err = np.linalg.norm(pred - label, axis=-1)
+    label_swap, seen_swap = nearer_finger_order(pred, label, seen)
+    err_swap = np.linalg.norm(pred - label_swap, axis=-1)
+    centre = np.linalg.norm((pred[:, 3:] - label[:, 3:]).mean(axis=1)[:, :2], axis=-1)
+    return err, err_swap, seen_swap, centre
+
+
+def shard_object(name: str) -> str:
+    """The object of a data set shard, named ``<object index>_<object>_<first image>[.npz]``."""
+    return Path(name).stem.split("_", 1)[1].rsplit("_", 1)[0]
+
+
 def load_conv1(net, path: Path) -> None:
     import torch
 
@@ -386,14 +404,11 @@ def check_objects(
                 pred.append(net.predict(images_to_tensor(z["images"])).numpy().reshape(-1, 6, 3))
                 label.append(z["labels"].reshape(-1, 6, 3))
         pred, label = np.concatenate(pred), np.concatenate(label)
-        err = np.linalg.norm(pred - label, axis=-1)
-        seen = label_points_in_view(cfg, label.reshape(-1, 18), camera) if camera else np.ones(err.shape, bool)
-        label_swap, seen_swap = nearer_finger_order(pred, label, seen)
-        err_swap = np.linalg.norm(pred - label_swap, axis=-1)
-        centre = np.linalg.norm((pred[:, 3:] - label[:, 3:]).mean(axis=1)[:, :2], axis=-1)
+        seen = label_points_in_view(cfg, label.reshape(-1, 18), camera) if camera else np.ones(label.shape[:2], bool)
+        err, err_swap, seen_swap, centre = point_errors(pred, label, seen)
         rows.append(
             {
-                "object": group[0].stem.split("_", 1)[1].rsplit("_", 1)[0],
+                "object": shard_object(group[0].name),
                 "images": len(err),
                 "gripper_error_cm": float(100 * err[:, :3][seen[:, :3]].mean()),
                 "object_error_cm": float(100 * err[:, 3:][seen[:, 3:]].mean()),
