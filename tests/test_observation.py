@@ -80,3 +80,32 @@ def test_a_policy_keeps_the_feature_points_it_acted_on(world):
         sample(world, _Recorder(True), np.zeros((2, 3)), np.zeros(2, dtype=int), np.random.default_rng(0)).obs_features
         is None
     )
+
+
+def test_samples_keep_the_believed_posture_a_policy_with_vision_points_acts_against(world):
+    """The S-step regresses on what the policy saw when it acted: the believed points kept with the samples
+    (the misled planner's, not the true ones) give the very actions it took."""
+    import torch
+
+    from wgps.policy.networks import PolicyNet
+    from wgps.policy.policy import GaussianPolicy
+
+    torch.manual_seed(0)
+    policy = GaussianPolicy(PolicyNet(world.cfg.camera.height, vision_points=True))
+    err = np.array([[0.03, 0.0, 0.0], [0.0, -0.02, 0.0]])
+    s = sample(
+        world,
+        policy,
+        np.zeros((2, 3)),
+        np.zeros(2, dtype=int),
+        np.random.default_rng(0),
+        noisy=False,
+        object_pose_error=err,
+    )
+    np.testing.assert_array_equal(s.believed, world.believed_target_points.reshape(2, 9))
+    assert not np.allclose(s.believed, world.target_points.reshape(2, 9))
+    images = s.obs_image.reshape(8, *s.obs_image.shape[2:])
+    again = policy.mean_actions(images, s.observed().reshape(8, -1), believed=np.repeat(s.believed, 4, axis=0))
+    np.testing.assert_allclose(again.reshape(2, 4, 7), s.u, atol=1e-5)
+    wrong = policy.mean_actions(images, s.observed().reshape(8, -1), believed=np.repeat(s.believed, 4, axis=0) + 0.02)
+    assert np.abs(wrong.reshape(2, 4, 7) - s.u).max() > 1e-4

@@ -238,3 +238,37 @@ def test_a_diverging_sstep_is_told_from_a_converging_one(one_torch_thread):
     blown = losses(1e3)
     assert diverged(blown, ratio) and not diverged(blown, 0.0)
     assert diverged([1.0] * 9 + [float("nan")], ratio) and not diverged([], ratio)
+
+
+def test_vision_points_head_stays_pre_trained_and_survives_policy_pt(tmp_path, one_torch_thread):
+    """The S-step trains the FC layers (and, when asked, the conv layers) around the vision head, never the
+    head itself; policy.pt brings the head back, so a loaded policy acts as the trained one did."""
+    from wgps.config import PolicyConfig, to_dict
+    from wgps.policy.networks import VisionNet
+    from wgps.policy.policy import GaussianPolicy, load_policy, policy_net, save_policy
+
+    rng = np.random.default_rng(0)
+    B, size = 32, 40
+    images, x, u = _linear_targets(rng, B, size)
+    believed = rng.normal(size=(B, 9)) * 0.05
+    prc = np.tile(np.eye(7), (B, 1, 1))
+    cfg = _frozen_sstep_config(size)
+    cfg.policy.vision_points = True
+    torch.manual_seed(0)
+    vision = VisionNet(size)
+    policy = GaussianPolicy(policy_net(cfg))
+    policy.net.load_vision(vision)
+    head = {k: v.clone() for k, v in policy.net.points.state_dict().items()}
+    conv = {k: v.clone() for k, v in policy.net.encoder.state_dict().items()}
+    step = PolicyConfig(sstep_iterations=20, full_sstep_iterations=5, batch_size=16)
+    for train_conv in (False, True):
+        policy.fit(images, x, u, prc, step, train_conv, np.random.default_rng(0), believed=believed)
+    for k, v in policy.net.points.state_dict().items():
+        assert torch.equal(v, head[k]), k
+    assert any(not torch.equal(v, conv[k]) for k, v in policy.net.encoder.state_dict().items())
+    save_policy(tmp_path / "policy.pt", policy, to_dict(cfg), "test")
+    loaded, loaded_cfg = load_policy(tmp_path)
+    assert loaded_cfg.policy.vision_points and loaded.net.points is not None
+    np.testing.assert_allclose(
+        loaded.mean_actions(images, x, believed=believed), policy.mean_actions(images, x, believed=believed), atol=1e-6
+    )

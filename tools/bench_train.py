@@ -72,7 +72,7 @@ def measure(config: str, overrides: list[str], workers: int = 1) -> dict:
     vision_s = seconds["dataset"] + (seconds["vision"] or metrics.get("train_seconds", 0.0))
     t1 = time.perf_counter()
     pool = Pool(cfg, workers)
-    algo = MDGPSAlgorithm(cfg, vision_encoder_state=vision.encoder.state_dict(), progress=True, pool=pool)
+    algo = MDGPSAlgorithm(cfg, vision=vision, progress=True, pool=pool)
     build_s = time.perf_counter() - t1
     a = cfg.algorithm
     first = algo.iteration(0)  # from the controllers, with the extra catch-up S-step

@@ -346,6 +346,10 @@ class PolicyConfig:
     """Add a linear map of the observed state (q, qdot, eef terms) straight to the torques, beside the FC
     layers, so the grasping posture can steer without going through the image's features. Measured on two
     trainings of the all-primitives set: no gain shown (192 against 201 of 240 trials on the six objects)."""
+    vision_points: bool = False
+    """Give the FC layers the pre-trained vision head's estimate of the grasping posture's 3 points minus
+    the believed posture's (9 numbers, the head kept frozen on the policy's feature points): how far the
+    image says the planner's target is off, so that correcting a wrong pose needs no reading of raw features."""
     feature_dropout: Annotated[float, Range(ge=0, lt=1)] = 0.0
     """Probability that the S-step hides a feature point of a sample (replaced by its batch mean), so no
     single image feature can carry a shape's target; 0: every point, every step. Measured at 0.25 on two

@@ -24,8 +24,7 @@ import torch
 
 from wgps.algorithm import Algorithm, IterationStats
 from wgps.controller import Controller, LinearGaussianController
-from wgps.policy.networks import PolicyNet
-from wgps.policy.policy import GaussianPolicy, mean_policy
+from wgps.policy.policy import GaussianPolicy, mean_policy, policy_net
 from wgps.policy.sstep import fit_policy_linearization
 from wgps.samples import Samples
 
@@ -61,6 +60,8 @@ class SStepData:
     """[B, 7] the controllers' mean actions on the true states [N m]."""
     precision: np.ndarray
     """[B, 7, 7] the controllers' inverse action covariances."""
+    believed: np.ndarray | None = None
+    """[B, 9] the believed grasping posture's points [m] the observation was measured against."""
     features: torch.Tensor | None = None
     """[B, 64] the images' feature points under the encoder of ``encoder_version``; None: not computed."""
     encoder_version: int = -1
@@ -75,16 +76,16 @@ class MDGPSAlgorithm(Algorithm):
     def __init__(
         self,
         cfg,
-        vision_encoder_state: dict | None = None,
+        vision=None,
         rng: np.random.Generator | None = None,
         progress: bool = False,
         pool=None,
     ):
         super().__init__(cfg, rng=rng, progress=progress, pool=pool)
         torch.manual_seed(cfg.seed)
-        net = PolicyNet(cfg.camera.height, linear_skip=cfg.policy.linear_skip)
-        if vision_encoder_state is not None:
-            net.encoder.load_state_dict(vision_encoder_state)
+        net = policy_net(cfg)
+        if vision is not None:
+            net.load_vision(vision)
         self.policy = GaussianPolicy(net)
         self._losses: list[float] = []
         self._reverted = 0
@@ -147,7 +148,9 @@ class MDGPSAlgorithm(Algorithm):
         u_target = np.einsum("ntij,ntj->nti", K, samples.x) + k  # the controllers act on the true state
         flat = lambda a: a.reshape(N * T, *a.shape[2:])  # noqa: E731
         images = flat(samples.obs_image)
-        now = SStepData(images, flat(samples.observed()), flat(u_target), flat(prc))  # the policy on what it observes
+        believed = np.repeat(samples.believed, T, axis=0) if samples.believed is not None else None
+        # the policy on what it observes
+        now = SStepData(images, flat(samples.observed()), flat(u_target), flat(prc), believed)
         data = [*self._replay, now]
         features = None
         if not train_conv:
@@ -168,6 +171,7 @@ class MDGPSAlgorithm(Algorithm):
             self.rng,
             features=features,
             current_precision=now.precision,
+            believed=None if believed is None else joined("believed"),
         )
         if diverged(losses, self.cfg.policy.divergence_ratio):
             self.policy.load_state_dict(before)  # the conv layers too: the cached feature points stay right
@@ -191,8 +195,9 @@ class MDGPSAlgorithm(Algorithm):
             N, T = samples.N, samples.T
             flat_img = samples.obs_image.reshape(N * T, *samples.obs_image.shape[2:])
             # The policy acts on what it observes; its linear fit is in the true state the C-step uses.
+            believed = None if samples.believed is None else np.repeat(samples.believed, T, axis=0)
             u_pol = self.policy.mean_actions(
-                flat_img, samples.observed().reshape(N * T, -1), self._features(samples)
+                flat_img, samples.observed().reshape(N * T, -1), self._features(samples), believed
             ).reshape(N, T, -1)
             fits = {}
             for m in self.active:
@@ -221,7 +226,8 @@ class MDGPSAlgorithm(Algorithm):
 
     def state_dict(self) -> dict:
         replay = [
-            {"images": d.images, "obs": d.obs, "u_target": d.u_target, "precision": d.precision} for d in self._replay
+            {"images": d.images, "obs": d.obs, "u_target": d.u_target, "precision": d.precision, "believed": d.believed}
+            for d in self._replay
         ]
         return {**super().state_dict(), "policy": self.policy.state_dict(), "replay": replay, "earlier": self._earlier}
 

@@ -35,6 +35,9 @@ class Samples:
     obs_features: np.ndarray | None = None
     """[N, T, F] float32 the feature points the acting policy computed from ``obs_image`` (its conv layers
     as they were when it sampled); None: not recorded (another controller acted)."""
+    believed: np.ndarray | None = None
+    """[N, 9] the believed grasping posture's 3 points [m] each sample's ``obs`` measured the eef terms
+    against (the true posture's where the planner was not misled)."""
 
     def observed(self) -> np.ndarray:
         """[N, T, dX] what a policy observed: ``obs``, or ``x`` where they are the same."""

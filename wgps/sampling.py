@@ -74,4 +74,5 @@ def sample(
         placement=np.asarray(conditions, dtype=np.float64),
         obs=O,
         obs_features=F,
+        believed=world.believed_target_points.reshape(W, 9).copy(),
     )

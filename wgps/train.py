@@ -229,7 +229,7 @@ def make_algorithm(cfg: WorldConfig, progress: bool = True, pool=None):
             f"vision net: held-out error gripper {vision_metrics['test_gripper_error_cm']:.2f} cm, "
             f"object {vision_metrics['test_object_error_cm']:.2f} cm"
         )
-        algo = MDGPSAlgorithm(cfg, vision_encoder_state=vision.encoder.state_dict(), progress=progress, pool=pool)
+        algo = MDGPSAlgorithm(cfg, vision=vision, progress=progress, pool=pool)
     else:
         from wgps.algorithm import TrajOptAlgorithm
 

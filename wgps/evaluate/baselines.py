@@ -76,6 +76,9 @@ class BlankedImage(Controller):
     def __init__(self, policy: Controller):
         self.policy = policy
 
+    def begin(self, world) -> None:
+        self.policy.begin(world)
+
     def act(
         self, x: np.ndarray, t: int, noise: np.ndarray | None = None, image: np.ndarray | None = None
     ) -> np.ndarray:

@@ -4,7 +4,9 @@
   predicting the gripper's and the object's 3 points each (18 numbers).
 - :class:`PolicyNet`: image -> feature points (64 = 2 x 32), concatenated with the robot state
   (q, qdot: 14) and the grasping-posture terms (eef point errors and velocities: 18) -> 2 fully
-  connected layers of 40 units -> 7 joint torques; optionally plus a linear map of the state alone.
+  connected layers of 40 units -> 7 joint torques; optionally plus a linear map of the state alone,
+  and optionally the pre-trained vision head's estimate of the grasping posture's 3 points against the
+  believed posture's (9 numbers).
 """
 
 from __future__ import annotations
@@ -14,6 +16,9 @@ from torch import nn
 
 N_FILTERS = 32
 N_FEATURES = 2 * N_FILTERS
+#: [m] per unit of the vision correction the policy sees (the vision net's object points minus the believed
+#: posture's): a 2 cm pose error reads as 1, the size of the normalised state's terms.
+CORRECTION_SCALE = 0.02
 
 
 class SpatialSoftmax(nn.Module):
@@ -65,13 +70,18 @@ class ConvEncoder(nn.Module):
         return self.softmax(maps.float())
 
 
+def points_head(hidden: int = 64) -> nn.Sequential:
+    """Feature points [B, 64] -> FC -> ELU -> 18 (gripper 3 points, object 3 points), scaled into (0, 1)."""
+    return nn.Sequential(nn.Linear(N_FEATURES, hidden), nn.ELU(), nn.Linear(hidden, 18), nn.ELU())
+
+
 class VisionNet(nn.Module):
     """Pre-training network: feature points -> FC -> ELU -> 18 (gripper 3 points, object 3 points) [m]."""
 
     def __init__(self, image_size: int = 150, hidden: int = 64):
         super().__init__()
         self.encoder = ConvEncoder(image_size)
-        self.head = nn.Sequential(nn.Linear(N_FEATURES, hidden), nn.ELU(), nn.Linear(hidden, 18), nn.ELU())
+        self.head = points_head(hidden)
         self.register_buffer("label_mean", torch.zeros(18))
         self.register_buffer("label_std", torch.ones(18))
 
@@ -89,6 +99,11 @@ class PolicyNet(nn.Module):
     ``linear_skip`` adds a linear map of the (normalised) state alone to the torques, zero at the start:
     the controllers it imitates are linear in the state (u = K x + k), so the posture terms can steer
     the arm without passing the layers where the image's features enter.
+
+    ``vision_points`` keeps the pre-trained vision net's head (:meth:`load_vision`, frozen) on the feature
+    points and gives the FC layers its estimate of the grasping posture's 3 points minus the believed
+    posture's ones (``believed`` [B, 9] [m], what the eef terms are measured against), in units of
+    :data:`CORRECTION_SCALE`: how far the image says the planner's target is off, as 9 numbers.
     """
 
     def __init__(
@@ -98,11 +113,17 @@ class PolicyNet(nn.Module):
         hidden: int = 40,
         action_dim: int = 7,
         linear_skip: bool = False,
+        vision_points: bool = False,
     ):
         super().__init__()
         self.encoder = ConvEncoder(image_size)
+        self.points: nn.Sequential | None = None
+        if vision_points:
+            self.points = points_head().requires_grad_(False)
+            self.register_buffer("points_mean", torch.zeros(18))
+            self.register_buffer("points_std", torch.ones(18))
         self.fc = nn.Sequential(
-            nn.Linear(N_FEATURES + state_dim, hidden),
+            nn.Linear(N_FEATURES + state_dim + (9 if vision_points else 0), hidden),
             nn.ReLU(),
             nn.Linear(hidden, hidden),
             nn.ReLU(),
@@ -116,13 +137,30 @@ class PolicyNet(nn.Module):
         self.register_buffer("obs_mean", torch.zeros(state_dim))
         self.register_buffer("obs_std", torch.ones(state_dim))
 
-    def forward(self, image: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        return self.forward_features(self.encoder(image), state)
+    def load_vision(self, vision: VisionNet) -> None:
+        """Start from the pre-trained vision net: its conv layers, and its head where ``vision_points``."""
+        self.encoder.load_state_dict(vision.encoder.state_dict())
+        if self.points is not None:
+            self.points.load_state_dict(vision.head.state_dict())
+            self.points_mean.copy_(vision.label_mean)
+            self.points_std.copy_(vision.label_std)
 
-    def forward_features(self, features: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        """The layers after the conv layers, on their feature points [B, 64] (precomputed when frozen)."""
+    def forward(self, image: torch.Tensor, state: torch.Tensor, believed: torch.Tensor | None = None) -> torch.Tensor:
+        return self.forward_features(self.encoder(image), state, believed)
+
+    def forward_features(
+        self, features: torch.Tensor, state: torch.Tensor, believed: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """The layers after the conv layers, on their feature points [B, 64] (precomputed when frozen);
+        ``believed`` [B, 9] [m]: the believed grasping posture's points (needed with ``vision_points``)."""
         s = (state - self.obs_mean) / self.obs_std
-        u = self.fc(torch.cat([features, s], dim=-1))
+        inputs = [features, s]
+        if self.points is not None:
+            if believed is None:
+                raise ValueError("a policy with vision_points needs the believed grasping posture's points")
+            estimate = self.points(features) * self.points_std + self.points_mean
+            inputs.append((estimate[:, 9:] - believed) / CORRECTION_SCALE)
+        u = self.fc(torch.cat(inputs, dim=-1))
         return u if self.skip is None else u + self.skip(s)
 
     def head_parameters(self) -> list[nn.Parameter]:

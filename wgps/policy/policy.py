@@ -42,6 +42,8 @@ class GaussianPolicy(Controller):
         """The camera view it was trained on (``policy.pt``'s); None: not recorded."""
         self._acted_on: torch.Tensor | None = None
         """[W, 64] the feature points of the latest :meth:`act`'s images."""
+        self._believed: np.ndarray | None = None
+        """[W, 9] the believed grasping posture's points [m] of the episode :meth:`begin` started."""
 
     # -- acting -----------------------------------------------------------------------------
 
@@ -52,19 +54,31 @@ class GaussianPolicy(Controller):
                 [self.net.encoder(images_to_tensor(images[i : i + CHUNK])) for i in range(0, len(images), CHUNK)]
             )
 
-    def mean_actions(self, images: np.ndarray, x: np.ndarray, features: torch.Tensor | None = None) -> np.ndarray:
+    def mean_actions(
+        self,
+        images: np.ndarray,
+        x: np.ndarray,
+        features: torch.Tensor | None = None,
+        believed: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Mean torques [B, 7] for images [B, H, W, 3] and states x [B, 32]; ``features``: the images'
-        feature points if already computed (:meth:`features`)."""
+        feature points if already computed (:meth:`features`); ``believed`` [B, 9]: the believed grasping
+        posture's points [m] (read only by a net with ``vision_points``)."""
         with torch.no_grad():
             state = torch.as_tensor(x, dtype=torch.float32)
-            u = self.net.forward_features(self.features(images) if features is None else features, state)
+            u = self.net.forward_features(
+                self.features(images) if features is None else features, state, as_tensor(believed)
+            )
         return u.double().numpy()
+
+    def begin(self, world) -> None:
+        self._believed = world.believed_target_points.reshape(world.num_worlds, 9)
 
     def act(
         self, x: np.ndarray, t: int, noise: np.ndarray | None = None, image: np.ndarray | None = None
     ) -> np.ndarray:
         self._acted_on = self.features(image)
-        u = self.mean_actions(image, x, self._acted_on)
+        u = self.mean_actions(image, x, self._acted_on, self._believed)
         if noise is not None:
             u = u + noise * np.sqrt(self.var)
         return u
@@ -85,6 +99,7 @@ class GaussianPolicy(Controller):
         rng: np.random.Generator,
         features: torch.Tensor | None = None,
         current_precision: np.ndarray | None = None,
+        believed: np.ndarray | None = None,
     ) -> list[float]:
         """Precision-weighted regression of the mean action onto the controllers' mean actions.
 
@@ -95,6 +110,7 @@ class GaussianPolicy(Controller):
             feature points are computed once, or taken from ``features`` [B, 64]).
             current_precision: [n, 7, 7] the current controllers' precisions, which set the policy's
             variance; None: ``precision`` (the regression may also hold older iterations' targets).
+            believed: [B, 9] the believed grasping posture's points [m] (read with ``vision_points``).
         Returns the loss of every Adam step.
         """
         net = self.net
@@ -107,6 +123,7 @@ class GaussianPolicy(Controller):
         prc = torch.as_tensor(precision / scale, dtype=torch.float32)
         target = torch.as_tensor(u_target, dtype=torch.float32)
         state = torch.as_tensor(x, dtype=torch.float32)
+        believed_t = as_tensor(believed)
         params = [{"params": net.head_parameters()}]
         if train_conv:
             # Adam moves every weight by about lr per step whatever its gradient: at lr 1e-3 three S-steps
@@ -124,7 +141,7 @@ class GaussianPolicy(Controller):
             f = net.encoder(images_to_tensor(images[idx])) if train_conv else features[idx]
             if cfg.feature_dropout > 0:
                 f = drop_feature_points(f, cfg.feature_dropout, rng)
-            pred = net.forward_features(f, state[idx])
+            pred = net.forward_features(f, state[idx], None if believed_t is None else believed_t[idx])
             loss = precision_weighted_loss(pred, target[idx], prc[idx])
             opt.zero_grad()
             loss.backward()
@@ -147,6 +164,10 @@ class GaussianPolicy(Controller):
         self.normalised = s["normalised"]
 
 
+def as_tensor(a: np.ndarray | None) -> torch.Tensor | None:
+    return None if a is None else torch.as_tensor(a, dtype=torch.float32)
+
+
 def drop_feature_points(features: torch.Tensor, p: float, rng: np.random.Generator) -> torch.Tensor:
     """Feature points [B, 64] (x, y of 32 points) with each point, in each row with probability ``p``,
     replaced by its mean over the batch: a dropped point says nothing about this image, and the kept
@@ -162,9 +183,16 @@ def mean_policy(states: list[dict], image_height: int) -> GaussianPolicy:
     last one's variance and observation normalisation."""
     nets = [s["net"] for s in states]
     mean = {k: torch.stack([n[k] for n in nets]).mean(0) if v.is_floating_point() else v for k, v in nets[-1].items()}
-    policy = GaussianPolicy(PolicyNet(image_height, linear_skip="skip.weight" in mean))
+    policy = GaussianPolicy(
+        PolicyNet(image_height, linear_skip="skip.weight" in mean, vision_points="points_mean" in mean)
+    )
     policy.load_state_dict({**states[-1], "net": mean})
     return policy
+
+
+def policy_net(cfg: WorldConfig) -> PolicyNet:
+    """A new :class:`PolicyNet` of the shape ``cfg.policy`` asks for."""
+    return PolicyNet(cfg.camera.height, linear_skip=cfg.policy.linear_skip, vision_points=cfg.policy.vision_points)
 
 
 # -- policy.pt ---------------------------------------------------------------------------------
@@ -210,7 +238,7 @@ def load_policy(path: Path) -> tuple[GaussianPolicy, WorldConfig]:
     try:
         saved = torch.load(path, map_location="cpu", weights_only=False)
         cfg = from_snapshot(WorldConfig, saved["config"])
-        policy = GaussianPolicy(PolicyNet(cfg.camera.height, linear_skip=cfg.policy.linear_skip))
+        policy = GaussianPolicy(policy_net(cfg))
         policy.load_state_dict(saved["policy"])
         policy.camera = saved.get("camera")
     except ConfigError:
