@@ -97,8 +97,7 @@ def test_vision_points_give_the_vision_head_estimate_against_the_believed_postur
     assert not any(p.requires_grad for p in pol.points.parameters())
     assert all(p not in set(pol.head_parameters()) for p in pol.points.parameters())
     img, state, believed = torch.rand(2, 3, 64, 64), torch.randn(2, 32), torch.randn(2, 9) * 0.05
-    features = pol.features(img)
-    assert features.shape == (2, 128)
+    features = pol.encoder(img)
     estimate = vision.predict(img)[:, 9:]
     seen = []
     hook = pol.fc[0].register_forward_hook(lambda m, inp, out: seen.append(inp[0][:, -9:].detach()))
@@ -110,13 +109,5 @@ def test_vision_points_give_the_vision_head_estimate_against_the_believed_postur
         assert (pol.forward_features(features, state, believed + 0.02) - u).abs().max() > 1e-4
     with pytest.raises(ValueError, match="believed"):
         pol.forward_features(features, state)
-    # Once the policy's own conv layers learn, the estimate still comes from the vision net's.
-    with torch.no_grad():
-        for p in pol.encoder.parameters():
-            p.add_(0.1)
-        pol.encoder_trained.fill_(True)
-        moved = pol.features(img)
-    assert not torch.allclose(moved[:, :64], features[:, :64])
-    assert torch.allclose(moved[:, 64:], vision.encoder(img), atol=1e-6)
     plain = PolicyNet(64)
     assert plain.points is None and plain.fc[0].in_features == 64 + 32

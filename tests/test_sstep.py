@@ -241,11 +241,10 @@ def test_a_diverging_sstep_is_told_from_a_converging_one(one_torch_thread):
 
 
 def test_vision_points_head_stays_pre_trained_and_survives_policy_pt(tmp_path, one_torch_thread):
-    """The S-step trains the FC layers (and, when asked, the conv layers) around the vision net, never the
-    net itself: its head reads its own frozen conv layers, so its estimate stays the pre-trained one after
-    the policy's conv layers learn; policy.pt brings it back, so a loaded policy acts as the trained one did."""
+    """The S-step trains the FC layers (and, when asked, the conv layers) around the vision head, never the
+    head itself; policy.pt brings the head back, so a loaded policy acts as the trained one did."""
     from wgps.config import PolicyConfig, to_dict
-    from wgps.policy.networks import VisionNet, images_to_tensor
+    from wgps.policy.networks import VisionNet
     from wgps.policy.policy import GaussianPolicy, load_policy, policy_net, save_policy
 
     rng = np.random.default_rng(0)
@@ -267,12 +266,6 @@ def test_vision_points_head_stays_pre_trained_and_survives_policy_pt(tmp_path, o
     for k, v in policy.net.points.state_dict().items():
         assert torch.equal(v, head[k]), k
     assert any(not torch.equal(v, conv[k]) for k, v in policy.net.encoder.state_dict().items())
-    assert bool(policy.net.encoder_trained)
-    for k, v in policy.net.vision_encoder.state_dict().items():
-        assert torch.equal(v, conv[k]), k
-    with torch.no_grad():
-        estimate = policy.net.points(policy.features(images)[:, 64:]) * policy.net.points_std + policy.net.points_mean
-        np.testing.assert_allclose(estimate.numpy(), vision.predict(images_to_tensor(images)).numpy(), atol=1e-5)
     save_policy(tmp_path / "policy.pt", policy, to_dict(cfg), "test")
     loaded, loaded_cfg = load_policy(tmp_path)
     assert loaded_cfg.policy.vision_points and loaded.net.points is not None

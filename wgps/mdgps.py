@@ -63,8 +63,7 @@ class SStepData:
     believed: np.ndarray | None = None
     """[B, 9] the believed grasping posture's points [m] the observation was measured against."""
     features: torch.Tensor | None = None
-    """[B, F] the images' feature points (``PolicyNet.features``) under the encoder of ``encoder_version``;
-    None: not computed."""
+    """[B, 64] the images' feature points under the encoder of ``encoder_version``; None: not computed."""
     encoder_version: int = -1
 
 
@@ -124,7 +123,7 @@ class MDGPSAlgorithm(Algorithm):
     # -- the S-step -------------------------------------------------------------------------
 
     def _features(self, samples: Samples) -> torch.Tensor:
-        """Feature points [N T, F] of this iteration's images, computed once per encoder: the KL
+        """Feature points [N T, 64] of this iteration's images, computed once per encoder: the KL
         reference's fit and a frozen-conv S-step use the same ones. Samples the policy drew with the
         current encoder bring the ones it acted on (the same numbers: the conv layers' output does not
         depend on the batch they run in)."""

@@ -100,13 +100,13 @@ class PolicyNet(nn.Module):
     the controllers it imitates are linear in the state (u = K x + k), so the posture terms can steer
     the arm without passing the layers where the image's features enter.
 
-    ``vision_points`` keeps the pre-trained vision net (:meth:`load_vision`: its conv layers and head, both
-    frozen) and gives the FC layers its estimate of the grasping posture's 3 points minus the believed
+    ``vision_points`` keeps the pre-trained vision net's head (:meth:`load_vision`, frozen) on the feature
+    points and gives the FC layers its estimate of the grasping posture's 3 points minus the believed
     posture's ones (``believed`` [B, 9] [m], what the eef terms are measured against), in units of
-    :data:`CORRECTION_SCALE`: how far the image says the planner's target is off, as 9 numbers. Its
-    feature points are appended to the policy encoder's (:meth:`features`: [B, 128]). The S-step may
-    train the policy's conv layers, and the frozen head on those drifted (held-out object points 1.26 ->
-    1.74 cm): so the estimate is the pre-trained net's whatever the policy's encoder learns.
+    :data:`CORRECTION_SCALE`: how far the image says the planner's target is off, as 9 numbers. The head
+    reads the policy's own feature points: where the S-step trains the conv layers, its gradient reaches
+    them through the frozen head, and its estimate moves with them (held-out object points 1.26 -> 1.74 cm).
+    The head on a frozen copy of the pre-trained conv layers instead grasped worse (results/vision_points).
     """
 
     def __init__(
@@ -121,14 +121,10 @@ class PolicyNet(nn.Module):
         super().__init__()
         self.encoder = ConvEncoder(image_size)
         self.points: nn.Sequential | None = None
-        self.vision_encoder: ConvEncoder | None = None
         if vision_points:
-            self.vision_encoder = ConvEncoder(image_size).requires_grad_(False)
             self.points = points_head().requires_grad_(False)
             self.register_buffer("points_mean", torch.zeros(18))
             self.register_buffer("points_std", torch.ones(18))
-            # Until the S-step trains the policy's conv layers they are the vision net's: one pass serves both.
-            self.register_buffer("encoder_trained", torch.tensor(False))
         self.fc = nn.Sequential(
             nn.Linear(N_FEATURES + state_dim + (9 if vision_points else 0), hidden),
             nn.ReLU(),
@@ -145,39 +141,27 @@ class PolicyNet(nn.Module):
         self.register_buffer("obs_std", torch.ones(state_dim))
 
     def load_vision(self, vision: VisionNet) -> None:
-        """Start from the pre-trained vision net: its conv layers, and a frozen copy of it where ``vision_points``."""
+        """Start from the pre-trained vision net: its conv layers, and its head where ``vision_points``."""
         self.encoder.load_state_dict(vision.encoder.state_dict())
         if self.points is not None:
-            self.vision_encoder.load_state_dict(vision.encoder.state_dict())
-            self.encoder_trained.fill_(False)
             self.points.load_state_dict(vision.head.state_dict())
             self.points_mean.copy_(vision.label_mean)
             self.points_std.copy_(vision.label_std)
 
-    def features(self, image: torch.Tensor) -> torch.Tensor:
-        """Feature points [B, 64] of images [B, 3, H, W]; with ``vision_points`` [B, 128], the frozen vision
-        encoder's appended."""
-        f = self.encoder(image)
-        if self.vision_encoder is None:
-            return f
-        with torch.no_grad():
-            pre_trained = self.vision_encoder(image) if self.encoder_trained else f.detach()
-        return torch.cat([f, pre_trained], dim=-1)
-
     def forward(self, image: torch.Tensor, state: torch.Tensor, believed: torch.Tensor | None = None) -> torch.Tensor:
-        return self.forward_features(self.features(image), state, believed)
+        return self.forward_features(self.encoder(image), state, believed)
 
     def forward_features(
         self, features: torch.Tensor, state: torch.Tensor, believed: torch.Tensor | None = None
     ) -> torch.Tensor:
-        """The layers after the conv layers, on :meth:`features` (precomputed when frozen); ``believed``
-        [B, 9] [m]: the believed grasping posture's points (needed with ``vision_points``)."""
+        """The layers after the conv layers, on their feature points [B, 64] (precomputed when frozen);
+        ``believed`` [B, 9] [m]: the believed grasping posture's points (needed with ``vision_points``)."""
         s = (state - self.obs_mean) / self.obs_std
-        inputs = [features[:, :N_FEATURES], s]
+        inputs = [features, s]
         if self.points is not None:
             if believed is None:
                 raise ValueError("a policy with vision_points needs the believed grasping posture's points")
-            estimate = self.points(features[:, N_FEATURES:]) * self.points_std + self.points_mean
+            estimate = self.points(features) * self.points_std + self.points_mean
             inputs.append((estimate[:, 9:] - believed) / CORRECTION_SCALE)
         u = self.fc(torch.cat(inputs, dim=-1))
         return u if self.skip is None else u + self.skip(s)

@@ -20,7 +20,7 @@ from wgps.config import PolicyConfig, WorldConfig
 from wgps.controller import Controller
 from wgps.errors import WgpsError
 from wgps.files import atomic_write
-from wgps.policy.networks import N_FEATURES, PolicyNet, images_to_tensor
+from wgps.policy.networks import PolicyNet, images_to_tensor
 from wgps.policy.sstep import precision_weighted_loss
 
 #: Images per forward pass when evaluating many (keeps the conv activations' memory bounded).
@@ -41,17 +41,17 @@ class GaussianPolicy(Controller):
         self.camera: dict | None = None
         """The camera view it was trained on (``policy.pt``'s); None: not recorded."""
         self._acted_on: torch.Tensor | None = None
-        """[W, F] the feature points of the latest :meth:`act`'s images."""
+        """[W, 64] the feature points of the latest :meth:`act`'s images."""
         self._believed: np.ndarray | None = None
         """[W, 9] the believed grasping posture's points [m] of the episode :meth:`begin` started."""
 
     # -- acting -----------------------------------------------------------------------------
 
     def features(self, images: np.ndarray) -> torch.Tensor:
-        """Feature points [B, F] of uint8 images [B, H, W, 3] (:meth:`PolicyNet.features`, no gradient)."""
+        """Feature points [B, 64] of uint8 images [B, H, W, 3] (no gradient)."""
         with torch.no_grad():
             return torch.cat(
-                [self.net.features(images_to_tensor(images[i : i + CHUNK])) for i in range(0, len(images), CHUNK)]
+                [self.net.encoder(images_to_tensor(images[i : i + CHUNK])) for i in range(0, len(images), CHUNK)]
             )
 
     def mean_actions(
@@ -107,7 +107,7 @@ class GaussianPolicy(Controller):
             images: [B, H, W, 3] uint8; x: [B, 32] states; u_target: [B, 7] the controllers' mean
             actions there [N m]; precision: [B, 7, 7] the controllers' inverse action covariances.
             train_conv: train the whole network (else the conv layers stay frozen and their
-            feature points are computed once, or taken from ``features`` [B, F]).
+            feature points are computed once, or taken from ``features`` [B, 64]).
             current_precision: [n, 7, 7] the current controllers' precisions, which set the policy's
             variance; None: ``precision`` (the regression may also hold older iterations' targets).
             believed: [B, 9] the believed grasping posture's points [m] (read with ``vision_points``).
@@ -129,8 +129,6 @@ class GaussianPolicy(Controller):
             # Adam moves every weight by about lr per step whatever its gradient: at lr 1e-3 three S-steps
             # changed the pre-trained conv weights by 27-68% of their size.
             params.insert(0, {"params": list(net.encoder.parameters()), "lr": cfg.lr * cfg.conv_lr_scale})
-            if net.vision_encoder is not None:
-                net.encoder_trained.fill_(True)
         opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         if train_conv:
             features = None
@@ -140,9 +138,9 @@ class GaussianPolicy(Controller):
         losses = []
         for _ in range(steps):
             idx = rng.integers(0, len(x), min(cfg.batch_size, len(x)))
-            f = net.features(images_to_tensor(images[idx])) if train_conv else features[idx]
-            if cfg.feature_dropout > 0:  # the policy's own points: the vision net's estimate stays whole
-                f = torch.cat([drop_feature_points(f[:, :N_FEATURES], cfg.feature_dropout, rng), f[:, N_FEATURES:]], -1)
+            f = net.encoder(images_to_tensor(images[idx])) if train_conv else features[idx]
+            if cfg.feature_dropout > 0:
+                f = drop_feature_points(f, cfg.feature_dropout, rng)
             pred = net.forward_features(f, state[idx], None if believed_t is None else believed_t[idx])
             loss = precision_weighted_loss(pred, target[idx], prc[idx])
             opt.zero_grad()
