@@ -350,8 +350,9 @@ class PolicyConfig:
     """Give the FC layers the pre-trained vision head's estimate of the grasping posture's 3 points minus
     the believed posture's (9 numbers, the head kept frozen on the policy's feature points): how far the
     image says the planner's target is off, so that correcting a wrong pose needs no reading of raw features.
-    Off: on the all-primitives set it made the blanked policy fall at 3 cm (9/80 against 22/80), the nut
-    held 40/40 and the cylinder 23/40 against 33/40 (results/vision_points)."""
+    Off: on the all-primitives set (three seeds) the nut at 3 cm of pose error is held 60/60 against 51/60
+    and falls when blanked, but nothing else is shown, and unseen parts in random colours lose
+    (results/vision_points)."""
     feature_dropout: Annotated[float, Range(ge=0, lt=1)] = 0.0
     """Probability that the S-step hides a feature point of a sample (replaced by its batch mean), so no
     single image feature can carry a shape's target; 0: every point, every step. Measured at 0.25 on two
