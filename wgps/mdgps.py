@@ -148,7 +148,7 @@ class MDGPSAlgorithm(Algorithm):
         u_target = np.einsum("ntij,ntj->nti", K, samples.x) + k  # the controllers act on the true state
         flat = lambda a: a.reshape(N * T, *a.shape[2:])  # noqa: E731
         images = flat(samples.obs_image)
-        believed = np.repeat(samples.believed, T, axis=0) if samples.believed is not None else None
+        believed = samples.believed_per_step()
         # the policy on what it observes
         now = SStepData(images, flat(samples.observed()), flat(u_target), flat(prc), believed)
         data = [*self._replay, now]
@@ -195,9 +195,8 @@ class MDGPSAlgorithm(Algorithm):
             N, T = samples.N, samples.T
             flat_img = samples.obs_image.reshape(N * T, *samples.obs_image.shape[2:])
             # The policy acts on what it observes; its linear fit is in the true state the C-step uses.
-            believed = None if samples.believed is None else np.repeat(samples.believed, T, axis=0)
             u_pol = self.policy.mean_actions(
-                flat_img, samples.observed().reshape(N * T, -1), self._features(samples), believed
+                flat_img, samples.observed().reshape(N * T, -1), self._features(samples), samples.believed_per_step()
             ).reshape(N, T, -1)
             fits = {}
             for m in self.active:

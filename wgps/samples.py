@@ -43,6 +43,10 @@ class Samples:
         """[N, T, dX] what a policy observed: ``obs``, or ``x`` where they are the same."""
         return self.x if self.obs is None else self.obs
 
+    def believed_per_step(self) -> np.ndarray | None:
+        """[N T, 9] ``believed`` for every time step, in the order of a flattened ``obs``; None: not kept."""
+        return None if self.believed is None else np.repeat(self.believed, self.T, axis=0)
+
     def __post_init__(self):
         self.x = np.asarray(self.x, dtype=np.float64)
         self.u = np.asarray(self.u, dtype=np.float64)
