@@ -290,6 +290,9 @@ def test_cross_field_rules():
     with pytest.raises(ConfigError, match="at least 31 px"):
         load_config(WorldConfig, None, ["algorithm.mode=mdgps", "camera.width=30", "camera.height=30"])
     load_config(WorldConfig, None, ["algorithm.mode=mdgps", "camera.width=31", "camera.height=31"])
+    with pytest.raises(ConfigError, match=r"'policy\.vision_points_anchor' = 0\.1 needs policy\.vision_points = true"):
+        load_config(WorldConfig, None, ["policy.vision_points_anchor=0.1"])
+    load_config(WorldConfig, None, ["policy.vision_points_anchor=0.1", "policy.vision_points=true"])
 
 
 def test_validate_checks_a_config_built_in_code():

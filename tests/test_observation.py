@@ -87,6 +87,7 @@ def test_samples_keep_the_believed_posture_a_policy_with_vision_points_acts_agai
     (the misled planner's, not the true ones) give the very actions it took."""
     import torch
 
+    from wgps.mdgps import points_error_cm
     from wgps.policy.networks import PolicyNet
     from wgps.policy.policy import GaussianPolicy
 
@@ -103,7 +104,13 @@ def test_samples_keep_the_believed_posture_a_policy_with_vision_points_acts_agai
         object_pose_error=err,
     )
     np.testing.assert_array_equal(s.believed, world.believed_target_points.reshape(2, 9))
-    assert not np.allclose(s.believed, world.target_points.reshape(2, 9))
+    np.testing.assert_array_equal(s.targets, world.target_points.reshape(2, 9))  # the anchor's and the metric's
+    assert not np.allclose(s.believed, s.targets)
+    with torch.no_grad():  # the metric's error, from every 2nd step's image
+        estimate = policy.net.object_points(policy.features(s.obs_image[:, ::2].reshape(4, *s.obs_image.shape[2:])))
+    expect = 100 * np.linalg.norm(estimate.numpy().reshape(2, 2, 3, 3) - s.targets.reshape(2, 1, 3, 3), axis=-1).mean()
+    assert points_error_cm(policy, s, every=2) == pytest.approx(expect, rel=1e-6)
+    assert np.isnan(points_error_cm(GaussianPolicy(PolicyNet(world.cfg.camera.height)), s))
     images = s.obs_image.reshape(8, *s.obs_image.shape[2:])
     again = policy.mean_actions(images, s.observed().reshape(8, -1), believed=np.repeat(s.believed, 4, axis=0))
     np.testing.assert_allclose(again.reshape(2, 4, 7), s.u, atol=1e-5)

@@ -272,3 +272,35 @@ def test_vision_points_head_stays_pre_trained_and_survives_policy_pt(tmp_path, o
     np.testing.assert_allclose(
         loaded.mean_actions(images, x, believed=believed), policy.mean_actions(images, x, believed=believed), atol=1e-6
     )
+
+
+def test_vision_points_anchor_holds_the_head_estimate_while_the_conv_layers_train(one_torch_thread):
+    """Training the conv layers for the torques moves the features the frozen head reads, and its estimate
+    with them; the anchor holds the estimate to the true posture's points (here, where it started)."""
+    from wgps.config import PolicyConfig
+    from wgps.policy.networks import VisionNet
+    from wgps.policy.policy import GaussianPolicy, policy_net
+
+    rng = np.random.default_rng(0)
+    B, size = 32, 40
+    images, x, u = _linear_targets(rng, B, size)
+    believed = rng.normal(size=(B, 9)) * 0.05
+    prc = np.tile(np.eye(7), (B, 1, 1))
+    cfg = _frozen_sstep_config(size)
+    cfg.policy.vision_points = True
+    errors = {}
+    for anchor in (0.0, 10.0):
+        torch.manual_seed(0)
+        vision = VisionNet(size)
+        vision.label_std.fill_(0.2)  # a head reading over a workspace's size [m]
+        policy = GaussianPolicy(policy_net(cfg))
+        policy.net.load_vision(vision)
+        with torch.no_grad():
+            targets = policy.net.object_points(policy.features(images)).numpy()
+        step = PolicyConfig(full_sstep_iterations=60, batch_size=16, lr=1e-2, vision_points_anchor=anchor)
+        policy.fit(images, x, u, prc, step, True, np.random.default_rng(0), believed=believed, targets=targets)
+        with torch.no_grad():
+            estimate = policy.net.object_points(policy.features(images)).numpy()
+        errors[anchor] = float(np.linalg.norm((estimate - targets).reshape(B, 3, 3), axis=-1).mean())
+    assert errors[0.0] > 0.02  # the drift: measured 0.099 m
+    assert errors[10.0] < 0.2 * errors[0.0]  # measured 0.0021 m

@@ -353,6 +353,11 @@ class PolicyConfig:
     Off: on the all-primitives set (three seeds) the nut at 3 cm of pose error is held 60/60 against 51/60
     and falls when blanked, but nothing else is shown, and unseen parts in random colours lose
     (results/vision_points)."""
+    vision_points_anchor: Annotated[float, Range(ge=0)] = 0.0
+    """With vision_points, while the S-step trains the conv layers it also holds the head's estimate to the
+    true grasping posture's points of the samples (the mean squared error in units of 2 cm, times this), so
+    the estimate the policy reads does not drift as the features it is read from are trained; 0: off
+    (metrics: ``points_error_cm``, the estimate's error on each iteration's samples)."""
     feature_dropout: Annotated[float, Range(ge=0, lt=1)] = 0.0
     """Probability that the S-step hides a feature point of a sample (replaced by its batch mean), so no
     single image feature can carry a shape's target; 0: every point, every step. Measured at 0.25 on two
@@ -461,6 +466,12 @@ class WorldConfig:
                 f"algorithm.sample_on = 'policy' (got {a.mode!r}, {a.sample_on!r}): a placement drawn afresh has no "
                 f"controller of its own to sample from "
                 f"({_fix('algorithm.placements', 'algorithm.mode', 'algorithm.sample_on')})"
+            )
+        if self.policy.vision_points_anchor > 0 and not self.policy.vision_points:
+            raise ConfigError(
+                f"config key 'policy.vision_points_anchor' = {self.policy.vision_points_anchor} needs "
+                f"policy.vision_points = true: it holds the vision head's estimate, which only that policy has "
+                f"({_fix('policy.vision_points_anchor', 'policy.vision_points')})"
             )
         if self.algorithm.mode == "mdgps" and not cam.width == cam.height >= MIN_POLICY_IMAGE:
             raise ConfigError(

@@ -38,12 +38,27 @@ def diverged(losses: list[float], ratio: float) -> bool:
     return not (np.isfinite(last) and last <= ratio * losses[0])
 
 
+def points_error_cm(policy: GaussianPolicy, samples: Samples, every: int = 10) -> float:
+    """The policy's vision head's mean error [cm] on the true grasping posture's 3 points, over every
+    ``every``-th time step of the samples' images; NaN for a policy without the head (``vision_points``).
+    The points are the posture at each sample's start: an object the arm pushed has moved from them."""
+    net = policy.net
+    if net.points is None or samples.targets is None:
+        return float("nan")
+    images = samples.obs_image[:, ::every]  # [N, T / every, H, W, 3]
+    with torch.no_grad():
+        estimate = net.object_points(policy.features(images.reshape(-1, *images.shape[2:])))
+    estimate = estimate.numpy().reshape(samples.N, -1, 3, 3)
+    return float(100 * np.linalg.norm(estimate - samples.targets.reshape(-1, 1, 3, 3), axis=-1).mean())
+
+
 @dataclass
 class MDGPSStats(IterationStats):
     sampled_from: str = ""
     sstep_loss: float = float("nan")
     conv_trained: bool = False
     sstep_reverted: int = 0
+    points_error_cm: float = float("nan")
     t_policy_fit: float = 0.0
     t_sstep: float = 0.0
 
@@ -62,6 +77,8 @@ class SStepData:
     """[B, 7, 7] the controllers' inverse action covariances."""
     believed: np.ndarray | None = None
     """[B, 9] the believed grasping posture's points [m] the observation was measured against."""
+    targets: np.ndarray | None = None
+    """[B, 9] the true grasping posture's points [m]."""
     features: torch.Tensor | None = None
     """[B, 64] the images' feature points under the encoder of ``encoder_version``; None: not computed."""
     encoder_version: int = -1
@@ -148,9 +165,11 @@ class MDGPSAlgorithm(Algorithm):
         u_target = np.einsum("ntij,ntj->nti", K, samples.x) + k  # the controllers act on the true state
         flat = lambda a: a.reshape(N * T, *a.shape[2:])  # noqa: E731
         images = flat(samples.obs_image)
-        believed = samples.believed_per_step()
+        believed = samples.per_step(samples.believed)
         # the policy on what it observes
-        now = SStepData(images, flat(samples.observed()), flat(u_target), flat(prc), believed)
+        now = SStepData(
+            images, flat(samples.observed()), flat(u_target), flat(prc), believed, samples.per_step(samples.targets)
+        )
         data = [*self._replay, now]
         features = None
         if not train_conv:
@@ -159,7 +178,11 @@ class MDGPSAlgorithm(Algorithm):
                 if d.features is None or d.encoder_version != self._encoder_version:
                     d.features, d.encoder_version = self.policy.features(d.images), self._encoder_version
             features = torch.cat([d.features for d in data])
-        joined = lambda name: np.concatenate([getattr(d, name) for d in data])  # noqa: E731
+
+        def joined(name: str) -> np.ndarray | None:  # None where some iteration's data lacks it
+            parts = [getattr(d, name) for d in data]
+            return None if any(p is None for p in parts) else np.concatenate(parts)
+
         before = self.policy.state_dict()
         losses = self.policy.fit(
             joined("images") if train_conv and len(data) > 1 else images,
@@ -171,7 +194,8 @@ class MDGPSAlgorithm(Algorithm):
             self.rng,
             features=features,
             current_precision=now.precision,
-            believed=None if believed is None else joined("believed"),
+            believed=joined("believed"),
+            targets=joined("targets"),
         )
         if diverged(losses, self.cfg.policy.divergence_ratio):
             self.policy.load_state_dict(before)  # the conv layers too: the cached feature points stay right
@@ -196,7 +220,10 @@ class MDGPSAlgorithm(Algorithm):
             flat_img = samples.obs_image.reshape(N * T, *samples.obs_image.shape[2:])
             # The policy acts on what it observes; its linear fit is in the true state the C-step uses.
             u_pol = self.policy.mean_actions(
-                flat_img, samples.observed().reshape(N * T, -1), self._features(samples), samples.believed_per_step()
+                flat_img,
+                samples.observed().reshape(N * T, -1),
+                self._features(samples),
+                samples.per_step(samples.believed),
             ).reshape(N, T, -1)
             fits = {}
             for m in self.active:
@@ -219,13 +246,14 @@ class MDGPSAlgorithm(Algorithm):
             "sstep_loss": float(np.mean(tail)),
             "conv_trained": bool(train_conv),
             "sstep_reverted": self._reverted,
+            "points_error_cm": points_error_cm(self.policy, samples),
         }
 
     # -- checkpointing ------------------------------------------------------------------------
 
     def state_dict(self) -> dict:
         replay = [
-            {"images": d.images, "obs": d.obs, "u_target": d.u_target, "precision": d.precision, "believed": d.believed}
+            {k: getattr(d, k) for k in ("images", "obs", "u_target", "precision", "believed", "targets")}
             for d in self._replay
         ]
         return {**super().state_dict(), "policy": self.policy.state_dict(), "replay": replay, "earlier": self._earlier}

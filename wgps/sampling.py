@@ -75,4 +75,5 @@ def sample(
         obs=O,
         obs_features=F,
         believed=world.believed_target_points.reshape(W, 9).copy(),
+        targets=world.target_points.reshape(W, 9).copy(),
     )

@@ -161,10 +161,14 @@ class PolicyNet(nn.Module):
         if self.points is not None:
             if believed is None:
                 raise ValueError("a policy with vision_points needs the believed grasping posture's points")
-            estimate = self.points(features) * self.points_std + self.points_mean
-            inputs.append((estimate[:, 9:] - believed) / CORRECTION_SCALE)
+            inputs.append((self.object_points(features) - believed) / CORRECTION_SCALE)
         u = self.fc(torch.cat(inputs, dim=-1))
         return u if self.skip is None else u + self.skip(s)
+
+    def object_points(self, features: torch.Tensor) -> torch.Tensor:
+        """The vision head's estimate [B, 9] [m] of the grasping posture's 3 points from feature points [B, 64]
+        (a net with ``vision_points``)."""
+        return (self.points(features) * self.points_std + self.points_mean)[:, 9:]
 
     def head_parameters(self) -> list[nn.Parameter]:
         """The parameters after the conv layers (what a frozen-conv S-step trains)."""

@@ -20,7 +20,7 @@ from wgps.config import PolicyConfig, WorldConfig
 from wgps.controller import Controller
 from wgps.errors import WgpsError
 from wgps.files import atomic_write
-from wgps.policy.networks import PolicyNet, images_to_tensor
+from wgps.policy.networks import CORRECTION_SCALE, PolicyNet, images_to_tensor
 from wgps.policy.sstep import precision_weighted_loss
 
 #: Images per forward pass when evaluating many (keeps the conv activations' memory bounded).
@@ -100,6 +100,7 @@ class GaussianPolicy(Controller):
         features: torch.Tensor | None = None,
         current_precision: np.ndarray | None = None,
         believed: np.ndarray | None = None,
+        targets: np.ndarray | None = None,
     ) -> list[float]:
         """Precision-weighted regression of the mean action onto the controllers' mean actions.
 
@@ -111,7 +112,9 @@ class GaussianPolicy(Controller):
             current_precision: [n, 7, 7] the current controllers' precisions, which set the policy's
             variance; None: ``precision`` (the regression may also hold older iterations' targets).
             believed: [B, 9] the believed grasping posture's points [m] (read with ``vision_points``).
-        Returns the loss of every Adam step.
+            targets: [B, 9] the true grasping posture's points [m]: while the conv layers train, the vision
+            head's estimate is held to them with weight ``cfg.vision_points_anchor`` (see PolicyConfig).
+        Returns the loss of every Adam step (the precision-weighted regression's, without the anchor).
         """
         net = self.net
         if not self.normalised:
@@ -124,6 +127,10 @@ class GaussianPolicy(Controller):
         target = torch.as_tensor(u_target, dtype=torch.float32)
         state = torch.as_tensor(x, dtype=torch.float32)
         believed_t = as_tensor(believed)
+        anchor = cfg.vision_points_anchor if train_conv and net.points is not None else 0.0
+        if anchor > 0 and targets is None:
+            raise ValueError("policy.vision_points_anchor needs the true grasping posture's points")
+        targets_t = as_tensor(targets) if anchor > 0 else None
         params = [{"params": net.head_parameters()}]
         if train_conv:
             # Adam moves every weight by about lr per step whatever its gradient: at lr 1e-3 three S-steps
@@ -139,12 +146,15 @@ class GaussianPolicy(Controller):
         for _ in range(steps):
             idx = rng.integers(0, len(x), min(cfg.batch_size, len(x)))
             f = net.encoder(images_to_tensor(images[idx])) if train_conv else features[idx]
+            anchored = 0.0
+            if targets_t is not None:  # on every feature point: the head reads them all
+                anchored = anchor * ((net.object_points(f) - targets_t[idx]) / CORRECTION_SCALE).pow(2).mean()
             if cfg.feature_dropout > 0:
                 f = drop_feature_points(f, cfg.feature_dropout, rng)
             pred = net.forward_features(f, state[idx], None if believed_t is None else believed_t[idx])
             loss = precision_weighted_loss(pred, target[idx], prc[idx])
             opt.zero_grad()
-            loss.backward()
+            (loss + anchored).backward()
             opt.step()
             losses.append(float(loss.detach()))
         # GPS: the policy's variance is the inverse of the mean precision's diagonal.
