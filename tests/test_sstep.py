@@ -274,9 +274,12 @@ def test_vision_points_head_stays_pre_trained_and_survives_policy_pt(tmp_path, o
     )
 
 
-def test_vision_points_anchor_holds_the_head_estimate_while_the_conv_layers_train(one_torch_thread):
-    """Training the conv layers for the torques moves the features the frozen head reads, and its estimate
-    with them; the anchor holds the estimate to the true posture's points (here, where it started)."""
+def test_vision_points_anchor_trains_the_head_on_the_true_points_and_holds_it_as_the_conv_layers_train(
+    one_torch_thread,
+):
+    """The pre-trained head misreads the policy's own images; the anchor trains it on their true points (with
+    the conv layers frozen: the head alone), and while the conv layers train for the torques it keeps the
+    estimate from drifting with the features. The torques' loss never trains the head."""
     from wgps.config import PolicyConfig
     from wgps.policy.networks import VisionNet
     from wgps.policy.policy import GaussianPolicy, policy_net
@@ -289,18 +292,29 @@ def test_vision_points_anchor_holds_the_head_estimate_while_the_conv_layers_trai
     cfg = _frozen_sstep_config(size)
     cfg.policy.vision_points = True
     errors = {}
-    for anchor in (0.0, 10.0):
+    for anchor, train_conv in ((0.0, False), (10.0, False), (0.0, True), (10.0, True)):
+        cfg.policy.vision_points_anchor = anchor
         torch.manual_seed(0)
         vision = VisionNet(size)
         vision.label_std.fill_(0.2)  # a head reading over a workspace's size [m]
         policy = GaussianPolicy(policy_net(cfg))
         policy.net.load_vision(vision)
         with torch.no_grad():
-            targets = policy.net.object_points(policy.features(images)).numpy()
-        step = PolicyConfig(full_sstep_iterations=60, batch_size=16, lr=1e-2, vision_points_anchor=anchor)
-        policy.fit(images, x, u, prc, step, True, np.random.default_rng(0), believed=believed, targets=targets)
+            read = policy.net.object_points(policy.features(images)).numpy()
+        # frozen conv: true points 2 cm from the pre-trained reading; training conv: the reading itself
+        targets = read + (0.0 if train_conv else 0.02 * rng.normal(size=(B, 9)))
+        step = PolicyConfig(sstep_iterations=200, full_sstep_iterations=60, batch_size=16, lr=1e-2)
+        step.vision_points_anchor = anchor
+        policy.fit(images, x, u, prc, step, train_conv, np.random.default_rng(0), believed=believed, targets=targets)
         with torch.no_grad():
             estimate = policy.net.object_points(policy.features(images)).numpy()
-        errors[anchor] = float(np.linalg.norm((estimate - targets).reshape(B, 3, 3), axis=-1).mean())
-    assert errors[0.0] > 0.02  # the drift: measured 0.099 m
-    assert errors[10.0] < 0.2 * errors[0.0]  # measured 0.0021 m
+        errors[anchor, train_conv] = float(np.linalg.norm((estimate - targets).reshape(B, 3, 3), axis=-1).mean())
+        if anchor and not train_conv:  # other torques to fit, the same head
+            other = GaussianPolicy(policy_net(cfg))
+            other.net.load_vision(vision)
+            other.fit(images, x, 2 * u, prc, step, False, np.random.default_rng(0), believed=believed, targets=targets)
+            for k, v in other.net.points.state_dict().items():
+                assert torch.equal(v, policy.net.points.state_dict()[k]), k
+    assert errors[10.0, False] < 0.2 * errors[0.0, False]  # measured 0.0026 against 0.032 m
+    assert errors[0.0, True] > 0.02  # the drift: measured 0.099 m
+    assert errors[10.0, True] < 0.2 * errors[0.0, True]  # measured 0.0012 m

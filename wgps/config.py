@@ -354,10 +354,12 @@ class PolicyConfig:
     and falls when blanked, but nothing else is shown, and unseen parts in random colours lose
     (results/vision_points)."""
     vision_points_anchor: Annotated[float, Range(ge=0)] = 0.0
-    """With vision_points, while the S-step trains the conv layers it also holds the head's estimate to the
-    true grasping posture's points of the samples (the mean squared error in units of 2 cm, times this), so
-    the estimate the policy reads does not drift as the features it is read from are trained; 0: off
-    (metrics: ``points_error_cm``, the estimate's error on each iteration's samples)."""
+    """With vision_points, every S-step also trains the vision head (and the conv layers, where they train)
+    on the samples' images towards their true grasping posture's points (the mean squared error in units of
+    2 cm, times this), and the FC layers read its estimate as an estimate only (detached): the policy's own
+    images (random colours, the arm over the object) are read ~3 cm off by the pre-trained head, and its
+    estimate drifts as the conv layers train; 0: the head stays as pre-trained (metrics: ``points_error_cm``,
+    the estimate's error on each iteration's samples)."""
     feature_dropout: Annotated[float, Range(ge=0, lt=1)] = 0.0
     """Probability that the S-step hides a feature point of a sample (replaced by its batch mean), so no
     single image feature can carry a shape's target; 0: every point, every step. Measured at 0.25 on two

@@ -107,6 +107,8 @@ class PolicyNet(nn.Module):
     reads the policy's own feature points: where the S-step trains the conv layers, its gradient reaches
     them through the frozen head, and its estimate moves with them (held-out object points 1.26 -> 1.74 cm).
     The head on a frozen copy of the pre-trained conv layers instead grasped worse (results/vision_points).
+    ``points_trained`` (PolicyConfig.vision_points_anchor) lets the S-step train the head on the samples'
+    true points; the FC layers then read its estimate detached, so only that loss trains it.
     """
 
     def __init__(
@@ -117,12 +119,14 @@ class PolicyNet(nn.Module):
         action_dim: int = 7,
         linear_skip: bool = False,
         vision_points: bool = False,
+        points_trained: bool = False,
     ):
         super().__init__()
         self.encoder = ConvEncoder(image_size)
         self.points: nn.Sequential | None = None
+        self.points_trained = vision_points and points_trained
         if vision_points:
-            self.points = points_head().requires_grad_(False)
+            self.points = points_head().requires_grad_(self.points_trained)
             self.register_buffer("points_mean", torch.zeros(18))
             self.register_buffer("points_std", torch.ones(18))
         self.fc = nn.Sequential(
@@ -161,7 +165,10 @@ class PolicyNet(nn.Module):
         if self.points is not None:
             if believed is None:
                 raise ValueError("a policy with vision_points needs the believed grasping posture's points")
-            inputs.append((self.object_points(features) - believed) / CORRECTION_SCALE)
+            estimate = self.object_points(features)
+            if self.points_trained:  # an estimate of the points only: the torques' loss does not train it
+                estimate = estimate.detach()
+            inputs.append((estimate - believed) / CORRECTION_SCALE)
         u = self.fc(torch.cat(inputs, dim=-1))
         return u if self.skip is None else u + self.skip(s)
 

@@ -112,8 +112,8 @@ class GaussianPolicy(Controller):
             current_precision: [n, 7, 7] the current controllers' precisions, which set the policy's
             variance; None: ``precision`` (the regression may also hold older iterations' targets).
             believed: [B, 9] the believed grasping posture's points [m] (read with ``vision_points``).
-            targets: [B, 9] the true grasping posture's points [m]: while the conv layers train, the vision
-            head's estimate is held to them with weight ``cfg.vision_points_anchor`` (see PolicyConfig).
+            targets: [B, 9] the true grasping posture's points [m]: the vision head (and the conv layers, where
+            they train) learns them with weight ``cfg.vision_points_anchor`` (see PolicyConfig).
         Returns the loss of every Adam step (the precision-weighted regression's, without the anchor).
         """
         net = self.net
@@ -127,11 +127,13 @@ class GaussianPolicy(Controller):
         target = torch.as_tensor(u_target, dtype=torch.float32)
         state = torch.as_tensor(x, dtype=torch.float32)
         believed_t = as_tensor(believed)
-        anchor = cfg.vision_points_anchor if train_conv and net.points is not None else 0.0
-        if anchor > 0 and targets is None:
-            raise ValueError("policy.vision_points_anchor needs the true grasping posture's points")
+        anchor = cfg.vision_points_anchor
+        if anchor > 0 and (targets is None or not net.points_trained):
+            raise ValueError("policy.vision_points_anchor needs a net with points_trained and the true points")
         targets_t = as_tensor(targets) if anchor > 0 else None
         params = [{"params": net.head_parameters()}]
+        if anchor > 0:
+            params.append({"params": list(net.points.parameters())})
         if train_conv:
             # Adam moves every weight by about lr per step whatever its gradient: at lr 1e-3 three S-steps
             # changed the pre-trained conv weights by 27-68% of their size.
@@ -202,7 +204,13 @@ def mean_policy(states: list[dict], image_height: int) -> GaussianPolicy:
 
 def policy_net(cfg: WorldConfig) -> PolicyNet:
     """A new :class:`PolicyNet` of the shape ``cfg.policy`` asks for."""
-    return PolicyNet(cfg.camera.height, linear_skip=cfg.policy.linear_skip, vision_points=cfg.policy.vision_points)
+    p = cfg.policy
+    return PolicyNet(
+        cfg.camera.height,
+        linear_skip=p.linear_skip,
+        vision_points=p.vision_points,
+        points_trained=p.vision_points_anchor > 0,
+    )
 
 
 # -- policy.pt ---------------------------------------------------------------------------------
