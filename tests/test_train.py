@@ -397,6 +397,22 @@ def test_feature_dropout_resumes_exactly_and_changes_the_policy(tmp_path):
     assert all(abs(a - b) > 1e-6 * abs(b) for a, b in zip(loss, loss_plain))
 
 
+@pytest.mark.slow
+def test_vision_points_anchor_resumes_exactly_and_reports_the_head_error(tmp_path):
+    """policy.vision_points_anchor trains the vision head on the samples' true points, replayed ones too:
+    the checkpoint keeps those points, so a resumed run through a frozen and a full S-step equals an
+    uninterrupted one; every iteration reports the head's error on its samples (NaN without the head)."""
+    args = tiny_mdgps(tmp_path / "vision")
+    anchored = [*args, "--policy.vision_points", "true", "--policy.vision_points_anchor", "0.1"]
+    keys = ("mean_cost", "final_eef_distance_m", "kl", "sstep_loss", "points_error_cm")
+    full, _ = _resume_equals_uninterrupted(tmp_path, [*anchored, "--policy.replay_iterations", "2"], keys)
+    errors = [float(v) for (v,) in _rows(full, ("points_error_cm",))]
+    assert all(0 < e < 100 for e in errors), errors
+    plain = tmp_path / "plain"
+    assert run("--out", str(plain), *args).returncode == 0
+    assert all(v == "nan" for (v,) in _rows(plain, ("points_error_cm",)))
+
+
 def test_learner_threads_follow_omp_num_threads(monkeypatch):
     """Two jobs at once set OMP_NUM_THREADS=1 so their torch threads do not fight over the cores."""
     import os

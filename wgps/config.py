@@ -359,7 +359,7 @@ class PolicyConfig:
     2 cm, times this), and the FC layers read its estimate as an estimate only (detached): the policy's own
     images (random colours, the arm over the object) are read ~3 cm off by the pre-trained head, and its
     estimate drifts as the conv layers train; 0: the head stays as pre-trained (metrics: ``points_error_cm``,
-    the estimate's error on each iteration's samples)."""
+    the estimate's error on each iteration's samples, before the S-step trains on them)."""
     feature_dropout: Annotated[float, Range(ge=0, lt=1)] = 0.0
     """Probability that the S-step hides a feature point of a sample (replaced by its batch mean), so no
     single image feature can carry a shape's target; 0: every point, every step. Measured at 0.25 on two

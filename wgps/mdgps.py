@@ -107,6 +107,9 @@ class MDGPSAlgorithm(Algorithm):
         self._losses: list[float] = []
         self._reverted = 0
         """This iteration's S-steps undone for diverging (policy.divergence_ratio)."""
+        self._points_error = float("nan")
+        """This iteration's :func:`points_error_cm`, by the policy before its S-steps: on samples it has not
+        trained on."""
         self._replay: list[SStepData] = []
         """The latest iterations' S-step data (at most policy.replay_iterations - 1), oldest first."""
         self._encoder_version = 0
@@ -212,6 +215,7 @@ class MDGPSAlgorithm(Algorithm):
     def kl_references(self, itr: int, samples: Samples) -> dict[int, LinearGaussianController]:
         """Per condition of the iteration, the linear-Gaussian fit of the policy on that condition's samples."""
         self._losses, self._reverted = [], 0
+        self._points_error = points_error_cm(self.policy, samples)  # before the S-step trains on these samples
         if itr == 0:  # GPS: first catch the policy up to the initial controllers
             with self.timed("t_sstep"):
                 self._losses += self._sstep(samples, self._train_conv(itr))
@@ -246,7 +250,7 @@ class MDGPSAlgorithm(Algorithm):
             "sstep_loss": float(np.mean(tail)),
             "conv_trained": bool(train_conv),
             "sstep_reverted": self._reverted,
-            "points_error_cm": points_error_cm(self.policy, samples),
+            "points_error_cm": self._points_error,
         }
 
     # -- checkpointing ------------------------------------------------------------------------
