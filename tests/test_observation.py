@@ -87,7 +87,6 @@ def test_samples_keep_the_believed_posture_a_policy_with_vision_points_acts_agai
     (the misled planner's, not the true ones) give the very actions it took."""
     import torch
 
-    from wgps.mdgps import points_error_cm
     from wgps.policy.networks import PolicyNet
     from wgps.policy.policy import GaussianPolicy
 
@@ -106,13 +105,35 @@ def test_samples_keep_the_believed_posture_a_policy_with_vision_points_acts_agai
     np.testing.assert_array_equal(s.believed, world.believed_target_points.reshape(2, 9))
     np.testing.assert_array_equal(s.targets, world.target_points.reshape(2, 9))  # the anchor's and the metric's
     assert not np.allclose(s.believed, s.targets)
-    with torch.no_grad():  # the metric's error, from every 2nd step's image
+    with torch.no_grad():  # the head's error, from every 2nd step's image
         estimate = policy.net.object_points(policy.features(s.obs_image[:, ::2].reshape(4, *s.obs_image.shape[2:])))
-    expect = 100 * np.linalg.norm(estimate.numpy().reshape(2, 2, 3, 3) - s.targets.reshape(2, 1, 3, 3), axis=-1).mean()
-    assert points_error_cm(policy, s, every=2) == pytest.approx(expect, rel=1e-6)
-    assert np.isnan(points_error_cm(GaussianPolicy(PolicyNet(world.cfg.camera.height)), s))
+    expect = 100 * np.linalg.norm(estimate.numpy().reshape(2, 2, 3, 3) - s.targets.reshape(2, 1, 3, 3), axis=-1)
+    np.testing.assert_allclose(policy.points_errors(s, every=2), expect.mean(axis=(1, 2)), rtol=1e-5)
+    assert GaussianPolicy(PolicyNet(world.cfg.camera.height)).points_errors(s) is None
     images = s.obs_image.reshape(8, *s.obs_image.shape[2:])
     again = policy.mean_actions(images, s.observed().reshape(8, -1), believed=np.repeat(s.believed, 4, axis=0))
     np.testing.assert_allclose(again.reshape(2, 4, 7), s.u, atol=1e-5)
     wrong = policy.mean_actions(images, s.observed().reshape(8, -1), believed=np.repeat(s.believed, 4, axis=0) + 0.02)
     assert np.abs(wrong.reshape(2, 4, 7) - s.u).max() > 1e-4
+
+
+def test_trials_keep_the_vision_head_error_of_a_sighted_policy_only(world):
+    """Evaluation's per-trial diagnostics carry the head's error on the grasp for a policy with the head;
+    blanked, the policy read other images than the recorded ones, so the column stays empty."""
+    import torch
+
+    from wgps.evaluate.baselines import BlankedImage
+    from wgps.evaluate.trials import run_trials
+    from wgps.policy.networks import PolicyNet
+    from wgps.policy.policy import GaussianPolicy
+
+    torch.manual_seed(0)
+    policy = GaussianPolicy(PolicyNet(world.cfg.camera.height, vision_points=True))
+    cond = np.zeros((2, 3))
+    sighted = run_trials(world, policy, cond, np.random.default_rng(0))
+    np.testing.assert_allclose(
+        [t["points_cm"] for t in sighted.per_trial()], policy.points_errors(sighted.samples), atol=1e-3
+    )
+    assert all(t["points_cm"] > 0 for t in sighted.per_trial())
+    blanked = run_trials(world, BlankedImage(policy), cond, np.random.default_rng(0))
+    assert [t["points_cm"] for t in blanked.per_trial()] == ["", ""]

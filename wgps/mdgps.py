@@ -38,20 +38,6 @@ def diverged(losses: list[float], ratio: float) -> bool:
     return not (np.isfinite(last) and last <= ratio * losses[0])
 
 
-def points_error_cm(policy: GaussianPolicy, samples: Samples, every: int = 10) -> float:
-    """The policy's vision head's mean error [cm] on the true grasping posture's 3 points, over every
-    ``every``-th time step of the samples' images; NaN for a policy without the head (``vision_points``).
-    The points are the posture at each sample's start: an object the arm pushed has moved from them."""
-    net = policy.net
-    if net.points is None or samples.targets is None:
-        return float("nan")
-    images = samples.obs_image[:, ::every]  # [N, T / every, H, W, 3]
-    with torch.no_grad():
-        estimate = net.object_points(policy.features(images.reshape(-1, *images.shape[2:])))
-    estimate = estimate.numpy().reshape(samples.N, -1, 3, 3)
-    return float(100 * np.linalg.norm(estimate - samples.targets.reshape(-1, 1, 3, 3), axis=-1).mean())
-
-
 @dataclass
 class MDGPSStats(IterationStats):
     sampled_from: str = ""
@@ -108,8 +94,8 @@ class MDGPSAlgorithm(Algorithm):
         self._reverted = 0
         """This iteration's S-steps undone for diverging (policy.divergence_ratio)."""
         self._points_error = float("nan")
-        """This iteration's :func:`points_error_cm`, by the policy before its S-steps: on samples it has not
-        trained on."""
+        """This iteration's mean :meth:`GaussianPolicy.points_errors` [cm], by the policy before its S-steps:
+        on samples it has not trained on; NaN without the head."""
         self._replay: list[SStepData] = []
         """The latest iterations' S-step data (at most policy.replay_iterations - 1), oldest first."""
         self._encoder_version = 0
@@ -215,7 +201,8 @@ class MDGPSAlgorithm(Algorithm):
     def kl_references(self, itr: int, samples: Samples) -> dict[int, LinearGaussianController]:
         """Per condition of the iteration, the linear-Gaussian fit of the policy on that condition's samples."""
         self._losses, self._reverted = [], 0
-        self._points_error = points_error_cm(self.policy, samples)  # before the S-step trains on these samples
+        errors = self.policy.points_errors(samples)  # before the S-step trains on these samples
+        self._points_error = float("nan") if errors is None else float(errors.mean())
         if itr == 0:  # GPS: first catch the policy up to the initial controllers
             with self.timed("t_sstep"):
                 self._losses += self._sstep(samples, self._train_conv(itr))

@@ -150,32 +150,38 @@ DIAGNOSTICS = (
 )
 
 
+#: Column of the vision head's error on the grasp (:meth:`GaussianPolicy.points_errors`), where a policy has one.
+POINTS_TITLE = "head's grasp error [cm]"
+
+
 def write_diagnostics(rows: list[dict], robust: list[dict], out: Path) -> str:
     """trials.csv (every trial of every cell) and diagnostics.md (per cell: the failure reasons and the
     mean diagnostics) from the success and robustness rows' ``per_trial`` lists; returns the table."""
     cells = [(r["policy"], r["object"], None, r.get("per_trial") or []) for r in rows]
     cells += [(r["variant"], r["object"], r["offset_m"], r["per_trial"]) for r in robust]
-    keys = ["success", "reason"] + [k for k, _ in DIAGNOSTICS] + ["pushed_cm", "slip_mm"]
+    keys = ["success", "reason"] + [k for k, _ in DIAGNOSTICS] + ["pushed_cm", "slip_mm", "points_cm"]
     with open(out / "trials.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["variant", "object", "pose_error_m", "trial", *keys])
         for variant, obj, offset, trials in cells:
             for i, t in enumerate(trials):
-                w.writerow([variant, obj, "" if offset is None else offset, i, *(t[k] for k in keys)])
-    head = ["variant", "object", "pose error", *REASONS, *(title for _, title in DIAGNOSTICS)]
+                w.writerow([variant, obj, "" if offset is None else offset, i, *(t.get(k, "") for k in keys)])
+    head = ["variant", "object", "pose error", *REASONS, *(title for _, title in DIAGNOSTICS), POINTS_TITLE]
     lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
     for variant, obj, offset, trials in cells:
         if not trials:
             continue
         counts = [sum(t["reason"] == reason for t in trials) for reason in REASONS]
         means = [f"{np.mean([t[k] for t in trials]):.1f}" for k, _ in DIAGNOSTICS]
+        points = [t["points_cm"] for t in trials if t.get("points_cm", "") != ""]
+        means.append(f"{np.mean(points):.1f}" if points else "")
         where = "" if offset is None else f"{100 * offset:.0f} cm"
         lines.append(f"| {variant} | {obj} | {where} | " + " | ".join(map(str, counts + means)) + " |")
     table = "\n".join(lines)
     (out / "diagnostics.md").write_text(
         "Why trials failed, per cell (counts of each outcome), and the mean final eef error, offset of the grasp\n"
-        "centre from the true object's grasp at the episode's end and object lift. Every trial: trials.csv.\n\n"
-        + table
-        + "\n"
+        "centre from the true object's grasp at the episode's end and object lift; for a policy with the vision\n"
+        "head (policy.vision_points, sighted), that head's mean error on the grasping posture's points over the\n"
+        "episode. Every trial: trials.csv.\n\n" + table + "\n"
     )
     return table

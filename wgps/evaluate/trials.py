@@ -30,6 +30,9 @@ class TrialResult:
     """Wall time of the rollouts [s]."""
     t_grasp: float = 0.0
     """Wall time of the grasp routine [s]."""
+    points_error: np.ndarray | None = None
+    """[W] the acting policy's vision head's mean error [cm] on the grasping posture's points (a policy with
+    ``vision_points``; :meth:`~wgps.policy.policy.GaussianPolicy.points_errors`); None: no such head."""
 
     @property
     def success(self) -> np.ndarray:
@@ -38,8 +41,10 @@ class TrialResult:
 
     def per_trial(self) -> list[dict]:
         """Each trial's outcome and what explains it: the failure reason, the final eef error, the
-        grasp centre's offset from the (true) grasp at the episode's end, the object's final lift."""
+        grasp centre's offset from the (true) grasp at the episode's end, the object's final lift, and
+        for a policy with the vision head its error on the grasp ("" without one)."""
         o, eef = self.outcome, final_eef_distance(self.samples.x)
+        points = self.points_error
         return [
             {
                 "success": bool(o.success[w]),
@@ -50,6 +55,7 @@ class TrialResult:
                 "pushed_cm": round(100 * float(o.pushed[w]), 3),
                 "lift_cm": round(100 * float(o.lift[w]), 3),
                 "slip_mm": round(1000 * float(o.slip[w]), 2),
+                "points_cm": "" if points is None else round(float(points[w]), 3),
             }
             for w in range(len(o.success))
         ]
@@ -116,4 +122,5 @@ def run_trials(
         if rec is not None:
             rec.close()
     s.grasp_success = outcome.success
-    return TrialResult(s, outcome, t1 - t0, t2 - t1)
+    errors = getattr(controller, "points_errors", None)  # a blanked policy has none: it read other images
+    return TrialResult(s, outcome, t1 - t0, t2 - t1, None if errors is None else errors(s))

@@ -22,6 +22,7 @@ from wgps.errors import WgpsError
 from wgps.files import atomic_write
 from wgps.policy.networks import CORRECTION_SCALE, PolicyNet, images_to_tensor
 from wgps.policy.sstep import precision_weighted_loss
+from wgps.samples import Samples
 
 #: Images per forward pass when evaluating many (keeps the conv activations' memory bounded).
 CHUNK = 128
@@ -85,6 +86,22 @@ class GaussianPolicy(Controller):
 
     def last_features(self) -> np.ndarray | None:
         return None if self._acted_on is None else self._acted_on.numpy()
+
+    def points_errors(self, samples: Samples, every: int = 10) -> np.ndarray | None:
+        """[N] the vision head's mean error [cm] on each sample's true grasping posture's 3 points, over every
+        ``every``-th time step, from the feature points this policy acted on (or computes from the images);
+        None for a net without the head (``vision_points``) or samples without their true points. The points
+        are the posture at the sample's start: an object the arm pushed has moved from them."""
+        if self.net.points is None or samples.targets is None:
+            return None
+        if samples.obs_features is not None:
+            features = torch.from_numpy(samples.obs_features[:, ::every].reshape(-1, samples.obs_features.shape[2]))
+        else:
+            images = samples.obs_image[:, ::every]  # [N, T / every, H, W, 3]
+            features = self.features(images.reshape(-1, *images.shape[2:]))
+        with torch.no_grad():
+            estimate = self.net.object_points(features).numpy().reshape(samples.N, -1, 3, 3)
+        return 100 * np.linalg.norm(estimate - samples.targets.reshape(-1, 1, 3, 3), axis=-1).mean(axis=(1, 2))
 
     # -- the S-step -----------------------------------------------------------------------
 
