@@ -293,6 +293,10 @@ def test_cross_field_rules():
     with pytest.raises(ConfigError, match=r"'policy\.vision_points_anchor' = 0\.1 needs policy\.vision_points = true"):
         load_config(WorldConfig, None, ["policy.vision_points_anchor=0.1"])
     load_config(WorldConfig, None, ["policy.vision_points_anchor=0.1", "policy.vision_points=true"])
+    with pytest.raises(
+        ConfigError, match=r"'policy\.vision_points_train_head' = True needs policy\.vision_points_anchor"
+    ):
+        load_config(WorldConfig, None, ["policy.vision_points_train_head=true", "policy.vision_points=true"])
 
 
 def test_validate_checks_a_config_built_in_code():

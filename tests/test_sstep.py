@@ -274,12 +274,11 @@ def test_vision_points_head_stays_pre_trained_and_survives_policy_pt(tmp_path, o
     )
 
 
-def test_vision_points_anchor_trains_the_head_on_the_true_points_and_holds_it_as_the_conv_layers_train(
-    one_torch_thread,
-):
-    """The pre-trained head misreads the policy's own images; the anchor trains it on their true points (with
-    the conv layers frozen: the head alone), and while the conv layers train for the torques it keeps the
-    estimate from drifting with the features. The torques' loss never trains the head."""
+def test_vision_points_anchor_holds_the_head_estimate_and_can_train_the_head(one_torch_thread):
+    """Training the conv layers for the torques moves the features the frozen head reads, and its estimate
+    with them; the anchor holds the estimate to the true points, the head untouched. With
+    vision_points_train_head the anchor trains the head too (conv layers frozen: the head alone), and the
+    torques' loss never does."""
     from wgps.config import PolicyConfig
     from wgps.policy.networks import VisionNet
     from wgps.policy.policy import GaussianPolicy, policy_net
@@ -292,8 +291,9 @@ def test_vision_points_anchor_trains_the_head_on_the_true_points_and_holds_it_as
     cfg = _frozen_sstep_config(size)
     cfg.policy.vision_points = True
     errors = {}
-    for anchor, train_conv in ((0.0, False), (10.0, False), (0.0, True), (10.0, True)):
-        cfg.policy.vision_points_anchor = anchor
+
+    def fit(anchor, train_head, train_conv, torques):
+        cfg.policy.vision_points_anchor, cfg.policy.vision_points_train_head = anchor, train_head
         torch.manual_seed(0)
         vision = VisionNet(size)
         vision.label_std.fill_(0.2)  # a head reading over a workspace's size [m]
@@ -301,20 +301,27 @@ def test_vision_points_anchor_trains_the_head_on_the_true_points_and_holds_it_as
         policy.net.load_vision(vision)
         with torch.no_grad():
             read = policy.net.object_points(policy.features(images)).numpy()
-        # frozen conv: true points 2 cm from the pre-trained reading; training conv: the reading itself
-        targets = read + (0.0 if train_conv else 0.02 * rng.normal(size=(B, 9)))
+        # training conv: the true points are the pre-trained reading; frozen conv: 2 cm from it
+        targets = read + (0.0 if train_conv else 0.02 * np.random.default_rng(1).normal(size=(B, 9)))
         step = PolicyConfig(sstep_iterations=200, full_sstep_iterations=60, batch_size=16, lr=1e-2)
-        step.vision_points_anchor = anchor
-        policy.fit(images, x, u, prc, step, train_conv, np.random.default_rng(0), believed=believed, targets=targets)
+        step.vision_points_anchor, step.vision_points_train_head = anchor, train_head
+        head = {k: v.clone() for k, v in policy.net.points.state_dict().items()}
+        policy.fit(
+            images, x, torques, prc, step, train_conv, np.random.default_rng(0), believed=believed, targets=targets
+        )
         with torch.no_grad():
             estimate = policy.net.object_points(policy.features(images)).numpy()
-        errors[anchor, train_conv] = float(np.linalg.norm((estimate - targets).reshape(B, 3, 3), axis=-1).mean())
-        if anchor and not train_conv:  # other torques to fit, the same head
-            other = GaussianPolicy(policy_net(cfg))
-            other.net.load_vision(vision)
-            other.fit(images, x, 2 * u, prc, step, False, np.random.default_rng(0), believed=believed, targets=targets)
-            for k, v in other.net.points.state_dict().items():
-                assert torch.equal(v, policy.net.points.state_dict()[k]), k
-    assert errors[10.0, False] < 0.2 * errors[0.0, False]  # measured 0.0026 against 0.032 m
-    assert errors[0.0, True] > 0.02  # the drift: measured 0.099 m
-    assert errors[10.0, True] < 0.2 * errors[0.0, True]  # measured 0.0012 m
+        error = np.linalg.norm((estimate - targets).reshape(B, 3, 3), axis=-1)
+        errors[anchor, train_head, train_conv] = float(error.mean())
+        kept = all(torch.equal(v, head[k]) for k, v in policy.net.points.state_dict().items())
+        return policy, kept
+
+    assert fit(0.0, False, True, u)[1] and fit(10.0, False, True, u)[1]  # the head stays as pre-trained
+    assert errors[0.0, False, True] > 0.02  # the drift: measured 0.099 m
+    assert errors[10.0, False, True] < 0.2 * errors[0.0, False, True]  # measured 0.0021 m
+    assert fit(0.0, False, False, u)[1]
+    trained, kept = fit(10.0, True, False, u)
+    assert not kept and errors[10.0, True, False] < 0.2 * errors[0.0, False, False]  # measured 0.0031 against 0.029 m
+    other, _ = fit(10.0, True, False, 2 * u)  # other torques to fit, the same head
+    for k, v in other.net.points.state_dict().items():
+        assert torch.equal(v, trained.net.points.state_dict()[k]), k

@@ -399,11 +399,13 @@ def test_feature_dropout_resumes_exactly_and_changes_the_policy(tmp_path):
 
 @pytest.mark.slow
 def test_vision_points_anchor_resumes_exactly_and_reports_the_head_error(tmp_path):
-    """policy.vision_points_anchor trains the vision head on the samples' true points, replayed ones too:
-    the checkpoint keeps those points, so a resumed run through a frozen and a full S-step equals an
-    uninterrupted one; every iteration reports the head's error on its samples (NaN without the head)."""
+    """policy.vision_points_anchor (here training the head) holds the vision head to the samples' true
+    points, replayed ones too: the checkpoint keeps those points, so a resumed run through a frozen and a
+    full S-step equals an uninterrupted one; every iteration reports the head's error on its samples (NaN
+    without the head)."""
     args = tiny_mdgps(tmp_path / "vision")
     anchored = [*args, "--policy.vision_points", "true", "--policy.vision_points_anchor", "0.1"]
+    anchored += ["--policy.vision_points_train_head", "true"]
     keys = ("mean_cost", "final_eef_distance_m", "kl", "sstep_loss", "points_error_cm")
     full, _ = _resume_equals_uninterrupted(tmp_path, [*anchored, "--policy.replay_iterations", "2"], keys)
     errors = [float(v) for (v,) in _rows(full, ("points_error_cm",))]

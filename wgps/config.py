@@ -354,12 +354,17 @@ class PolicyConfig:
     and falls when blanked, but nothing else is shown, and unseen parts in random colours lose
     (results/vision_points)."""
     vision_points_anchor: Annotated[float, Range(ge=0)] = 0.0
-    """With vision_points, every S-step also trains the vision head (and the conv layers, where they train)
-    on the samples' images towards their true grasping posture's points (the mean squared error in units of
-    2 cm, times this), and the FC layers read its estimate as an estimate only (detached): the policy's own
-    images (random colours, the arm over the object) are read ~3 cm off by the pre-trained head, and its
-    estimate drifts as the conv layers train; 0: the head stays as pre-trained (metrics: ``points_error_cm``,
-    the estimate's error on each iteration's samples, before the S-step trains on them)."""
+    """With vision_points, where the S-step trains the conv layers it also holds the head's estimate to the
+    samples' true grasping posture's points (their mean squared error in units of 2 cm, times this), so the
+    estimate the policy reads does not drift as the features it is read from train; 0: off. Metrics:
+    ``points_error_cm``, the head's error on each iteration's samples before the S-step trains on them
+    (the pre-trained head reads the policy's own images, random colours and the arm over the object,
+    2.5-4 cm off); evaluation: ``points_cm`` per trial."""
+    vision_points_train_head: bool = False
+    """With vision_points_anchor, that loss also trains the head itself, in every S-step, on the samples'
+    images, and the FC layers read its estimate detached (the torques' loss never trains it). Measured at
+    an anchor of 0.1 on two seeds of the all-primitives set: worse (training placements 33/45 against
+    42 and 43 of 45; results/vision_points)."""
     feature_dropout: Annotated[float, Range(ge=0, lt=1)] = 0.0
     """Probability that the S-step hides a feature point of a sample (replaced by its batch mean), so no
     single image feature can carry a shape's target; 0: every point, every step. Measured at 0.25 on two
@@ -468,6 +473,12 @@ class WorldConfig:
                 f"algorithm.sample_on = 'policy' (got {a.mode!r}, {a.sample_on!r}): a placement drawn afresh has no "
                 f"controller of its own to sample from "
                 f"({_fix('algorithm.placements', 'algorithm.mode', 'algorithm.sample_on')})"
+            )
+        if self.policy.vision_points_train_head and not self.policy.vision_points_anchor > 0:
+            raise ConfigError(
+                "config key 'policy.vision_points_train_head' = True needs policy.vision_points_anchor > 0: that "
+                "loss is what trains the head "
+                f"({_fix('policy.vision_points_train_head', 'policy.vision_points_anchor')})"
             )
         if self.policy.vision_points_anchor > 0 and not self.policy.vision_points:
             raise ConfigError(

@@ -107,7 +107,7 @@ class PolicyNet(nn.Module):
     reads the policy's own feature points: where the S-step trains the conv layers, its gradient reaches
     them through the frozen head, and its estimate moves with them (held-out object points 1.26 -> 1.74 cm).
     The head on a frozen copy of the pre-trained conv layers instead grasped worse (results/vision_points).
-    ``points_trained`` (PolicyConfig.vision_points_anchor) lets the S-step train the head on the samples'
+    ``points_trained`` (PolicyConfig.vision_points_train_head) lets the S-step train the head on the samples'
     true points; the FC layers then read its estimate detached, so only that loss trains it.
     """
 

@@ -129,8 +129,9 @@ class GaussianPolicy(Controller):
             current_precision: [n, 7, 7] the current controllers' precisions, which set the policy's
             variance; None: ``precision`` (the regression may also hold older iterations' targets).
             believed: [B, 9] the believed grasping posture's points [m] (read with ``vision_points``).
-            targets: [B, 9] the true grasping posture's points [m]: the vision head (and the conv layers, where
-            they train) learns them with weight ``cfg.vision_points_anchor`` (see PolicyConfig).
+            targets: [B, 9] the true grasping posture's points [m]: the vision head's estimate is held to them
+            with weight ``cfg.vision_points_anchor`` where the conv layers train, and in every S-step where the
+            head trains too (``cfg.vision_points_train_head``; see PolicyConfig).
         Returns the loss of every Adam step (the precision-weighted regression's, without the anchor).
         """
         net = self.net
@@ -144,12 +145,12 @@ class GaussianPolicy(Controller):
         target = torch.as_tensor(u_target, dtype=torch.float32)
         state = torch.as_tensor(x, dtype=torch.float32)
         believed_t = as_tensor(believed)
-        anchor = cfg.vision_points_anchor
-        if anchor > 0 and (targets is None or not net.points_trained):
-            raise ValueError("policy.vision_points_anchor needs a net with points_trained and the true points")
+        anchor = cfg.vision_points_anchor if net.points is not None and (train_conv or net.points_trained) else 0.0
+        if anchor > 0 and targets is None:
+            raise ValueError("policy.vision_points_anchor needs the true grasping posture's points")
         targets_t = as_tensor(targets) if anchor > 0 else None
         params = [{"params": net.head_parameters()}]
-        if anchor > 0:
+        if anchor > 0 and net.points_trained:
             params.append({"params": list(net.points.parameters())})
         if train_conv:
             # Adam moves every weight by about lr per step whatever its gradient: at lr 1e-3 three S-steps
@@ -226,7 +227,7 @@ def policy_net(cfg: WorldConfig) -> PolicyNet:
         cfg.camera.height,
         linear_skip=p.linear_skip,
         vision_points=p.vision_points,
-        points_trained=p.vision_points_anchor > 0,
+        points_trained=p.vision_points_train_head,
     )
 
 
