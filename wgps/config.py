@@ -359,12 +359,15 @@ class PolicyConfig:
     estimate the policy reads does not drift as the features it is read from train; 0: off. Metrics:
     ``points_error_cm``, the head's error on each iteration's samples before the S-step trains on them
     (the pre-trained head reads the policy's own images, random colours and the arm over the object,
-    2.5-4 cm off); evaluation: ``points_cm`` per trial."""
+    2.4-4.2 cm off); evaluation: ``points_cm`` per trial. Measured at 0.1 on two seeds of the all-primitives
+    set, each continued from the same 15 iterations as its run without it: worse on the six objects (204 and
+    203 against 230 and 217 of 240, both colour columns), no change at 3 cm (64 against 63 of 80), and the
+    head's error at evaluation did not fall (results/vision_points)."""
     vision_points_train_head: bool = False
     """With vision_points_anchor, that loss also trains the head itself, in every S-step, on the samples'
     images, and the FC layers read its estimate detached (the torques' loss never trains it). Measured at
-    an anchor of 0.1 on two seeds of the all-primitives set: worse (training placements 33/45 against
-    42 and 43 of 45; results/vision_points)."""
+    an anchor of 0.1 on two seeds of the all-primitives set: worse (training placements 99/135 each against
+    129 and 126 of 135; results/vision_points)."""
     feature_dropout: Annotated[float, Range(ge=0, lt=1)] = 0.0
     """Probability that the S-step hides a feature point of a sample (replaced by its batch mean), so no
     single image feature can carry a shape's target; 0: every point, every step. Measured at 0.25 on two
