@@ -240,6 +240,16 @@ def test_a_diverging_sstep_is_told_from_a_converging_one(one_torch_thread):
     assert diverged([1.0] * 9 + [float("nan")], ratio) and not diverged([], ratio)
 
 
+def _vision_points_targets(B: int = 32, size: int = 40):
+    """_linear_targets with believed points [B, 9] [m], unit precisions and a vision_points config."""
+    rng = np.random.default_rng(0)
+    images, x, u = _linear_targets(rng, B, size)
+    believed = rng.normal(size=(B, 9)) * 0.05
+    cfg = _frozen_sstep_config(size)
+    cfg.policy.vision_points = True
+    return images, x, u, believed, np.tile(np.eye(7), (B, 1, 1)), cfg
+
+
 def test_vision_points_head_stays_pre_trained_and_survives_policy_pt(tmp_path, one_torch_thread):
     """The S-step trains the FC layers (and, when asked, the conv layers) around the vision head, never the
     head itself; policy.pt brings the head back, so a loaded policy acts as the trained one did."""
@@ -247,13 +257,8 @@ def test_vision_points_head_stays_pre_trained_and_survives_policy_pt(tmp_path, o
     from wgps.policy.networks import VisionNet
     from wgps.policy.policy import GaussianPolicy, load_policy, policy_net, save_policy
 
-    rng = np.random.default_rng(0)
-    B, size = 32, 40
-    images, x, u = _linear_targets(rng, B, size)
-    believed = rng.normal(size=(B, 9)) * 0.05
-    prc = np.tile(np.eye(7), (B, 1, 1))
-    cfg = _frozen_sstep_config(size)
-    cfg.policy.vision_points = True
+    images, x, u, believed, prc, cfg = _vision_points_targets()
+    size = images.shape[1]
     torch.manual_seed(0)
     vision = VisionNet(size)
     policy = GaussianPolicy(policy_net(cfg))
@@ -283,13 +288,8 @@ def test_vision_points_anchor_holds_the_head_estimate_and_can_train_the_head(one
     from wgps.policy.networks import VisionNet
     from wgps.policy.policy import GaussianPolicy, policy_net
 
-    rng = np.random.default_rng(0)
-    B, size = 32, 40
-    images, x, u = _linear_targets(rng, B, size)
-    believed = rng.normal(size=(B, 9)) * 0.05
-    prc = np.tile(np.eye(7), (B, 1, 1))
-    cfg = _frozen_sstep_config(size)
-    cfg.policy.vision_points = True
+    images, x, u, believed, prc, cfg = _vision_points_targets()
+    B, size = len(x), images.shape[1]
     errors = {}
 
     def fit(anchor, train_head, train_conv, torques):
