@@ -165,7 +165,7 @@ def write_diagnostics(rows: list[dict], robust: list[dict], out: Path) -> str:
         w.writerow(["variant", "object", "pose_error_m", "trial", *keys])
         for variant, obj, offset, trials in cells:
             for i, t in enumerate(trials):
-                w.writerow([variant, obj, "" if offset is None else offset, i, *(t.get(k, "") for k in keys)])
+                w.writerow([variant, obj, "" if offset is None else offset, i, *(t[k] for k in keys)])
     head = ["variant", "object", "pose error", *REASONS, *(title for _, title in DIAGNOSTICS), POINTS_TITLE]
     lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
     for variant, obj, offset, trials in cells:
@@ -173,7 +173,7 @@ def write_diagnostics(rows: list[dict], robust: list[dict], out: Path) -> str:
             continue
         counts = [sum(t["reason"] == reason for t in trials) for reason in REASONS]
         means = [f"{np.mean([t[k] for t in trials]):.1f}" for k, _ in DIAGNOSTICS]
-        points = [t["points_cm"] for t in trials if t.get("points_cm", "") != ""]
+        points = [t["points_cm"] for t in trials if t["points_cm"] != ""]
         means.append(f"{np.mean(points):.1f}" if points else "")
         where = "" if offset is None else f"{100 * offset:.0f} cm"
         lines.append(f"| {variant} | {obj} | {where} | " + " | ".join(map(str, counts + means)) + " |")
