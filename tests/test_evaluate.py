@@ -58,6 +58,28 @@ def test_paired_trials_tool_pairs_trials_and_tests_the_discordant_ones(tmp_path)
         text=True,
     )
     assert r.returncode != 0 and "no trials file at" in r.stderr and "Traceback" not in r.stderr
+    # Two pairs pooled (seeds 0 and 1 in one file each, picked by #variant): each pair's trial i meets only
+    # its own partner, so 10 + 20 gained of 40 is not confused with any one pair's counts.
+    seeds = header + "".join(f"s{s},cyl,,{i},{s == 0 and i >= 10}\n" for s in (0, 1) for i in range(20))
+    (tmp_path / "seeds.csv").write_text(seeds)
+    b, a = tmp_path / "seeds.csv", tmp_path / "after.csv"
+    r = subprocess.run(
+        [sys.executable, "tools/paired_trials.py", f"{b}#s0", str(a), f"{b}#s1", str(a)],
+        cwd=PROJECT_ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "| cyl | 10/40 | 40/40 | 30 | 0 |" in r.stdout
+    assert f"| {b}#s1 -> {a} | 0/20 | 20/20 | 20 | 0 |" in r.stdout
+    assert "over 30 discordant pairs" in r.stdout
+    r = subprocess.run(
+        [sys.executable, "tools/paired_trials.py", str(b), str(a), str(b)],
+        cwd=PROJECT_ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode != 0 and "even number" in r.stderr and "Traceback" not in r.stderr
 
 
 # -- the cell cache ----------------------------------------------------------------------------------

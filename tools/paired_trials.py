@@ -1,4 +1,4 @@
-"""Compare two evaluations trial by trial on the same placements.
+"""Compare evaluations trial by trial on the same placements, one pair or several pooled (one per seed).
 
 Two `wgps.evaluate` runs with the same seed and trial count see the same placements, so each trial
 of one pairs with the same trial of the other. This prints, per object, the successes of each, the
@@ -6,6 +6,12 @@ of one pairs with the same trial of the other. This prints, per object, the succ
 (trials one run grasped and the other did not): the test that uses the pairing.
 
     python tools/paired_trials.py results/vision_mask/seed1/trials.csv runs/mask/eval_prim_s1_skip/trials.csv
+
+More files pool more pairs: BEFORE AFTER [BEFORE AFTER ...], e.g. one pair per training seed; the
+per-object rows and the test then count every pair's trials, and a table gives each pair's own counts.
+A file may name its variant as ``PATH#VARIANT`` (over ``--before-variant``/``--after-variant``):
+
+    python tools/paired_trials.py base.csv#base_s0 new.csv#new_s0 base.csv#base_s1 new.csv#new_s1
 """
 
 from __future__ import annotations
@@ -46,42 +52,69 @@ def read_trials(path: Path, variant: str, pose_error: str) -> dict[tuple[str, in
     return out
 
 
+def read_spec(spec: str, default_variant: str, pose_error: str) -> dict[tuple[str, int], bool]:
+    """:func:`read_trials` of ``PATH`` or ``PATH#VARIANT``."""
+    path, _, variant = spec.partition("#")
+    return read_trials(Path(path), variant or default_variant, pose_error)
+
+
+def counts(before: dict, after: dict, keys: list) -> tuple[int, int, int, int]:
+    """(before's successes, after's, gained, lost) over ``keys``."""
+    return (
+        sum(before[k] for k in keys),
+        sum(after[k] for k in keys),
+        sum(after[k] and not before[k] for k in keys),
+        sum(before[k] and not after[k] for k in keys),
+    )
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("before", type=Path, help="trials.csv of the reference evaluation")
-    p.add_argument("after", type=Path, help="trials.csv of the evaluation to compare")
-    p.add_argument("--before-variant", default="*", help="variant name in BEFORE (* for any)")
-    p.add_argument("--after-variant", default="*", help="variant name in AFTER (* for any)")
+    p.add_argument("files", nargs="+", help="BEFORE AFTER [BEFORE AFTER ...]: trials.csv files, each PATH[#VARIANT]")
+    p.add_argument("--before-variant", default="*", help="variant name in each BEFORE (* for any)")
+    p.add_argument("--after-variant", default="*", help="variant name in each AFTER (* for any)")
     p.add_argument("--pose-error", default="", help="pose error in m as written in the csv (default none)")
     a = p.parse_args(argv)
+    if len(a.files) % 2:
+        sys.exit(f"error: {len(a.files)} files given; they pair as BEFORE AFTER, so give an even number")
 
-    before = read_trials(a.before, a.before_variant, a.pose_error)
-    after = read_trials(a.after, a.after_variant, a.pose_error)
-    keys = [k for k in after if k in before]  # in the order of AFTER's rows
-    if not keys:
-        sys.exit("error: the two evaluations share no (object, trial) pairs")
-    objects = list(dict.fromkeys(k[0] for k in keys))
+    # Pooled over pairs: the key carries the pair's index, so seed 0's trial 3 never meets seed 1's.
+    before, after, keys, per_pair = {}, {}, [], []
+    for i in range(0, len(a.files), 2):
+        b = read_spec(a.files[i], a.before_variant, a.pose_error)
+        c = read_spec(a.files[i + 1], a.after_variant, a.pose_error)
+        shared = [k for k in c if k in b]  # in the order of AFTER's rows
+        if not shared:
+            sys.exit(f"error: {a.files[i]} and {a.files[i + 1]} share no (object, trial) pairs")
+        before.update({(i, *k): b[k] for k in shared})
+        after.update({(i, *k): c[k] for k in shared})
+        keys += [(i, *k) for k in shared]
+        per_pair.append((a.files[i], a.files[i + 1], [(i, *k) for k in shared]))
+    objects = list(dict.fromkeys(k[1] for k in keys))
 
     print("| object | before | after | gained | lost |")
     print("|---|---|---|---|---|")
-    totals = [0, 0, 0, 0]
     for obj in objects:
-        ks = [k for k in keys if k[0] == obj]
-        b = sum(before[k] for k in ks)
-        c = sum(after[k] for k in ks)
-        g = sum(after[k] and not before[k] for k in ks)
-        lo = sum(before[k] and not after[k] for k in ks)
+        ks = [k for k in keys if k[1] == obj]
+        b, c, g, lo = counts(before, after, ks)
         print(f"| {obj} | {b}/{len(ks)} | {c}/{len(ks)} | {g} | {lo} |")
-        for i, v in enumerate((b, c, g, lo)):
-            totals[i] += v
     n = len(keys)
-    b, c, g, lo = totals
+    b, c, g, lo = counts(before, after, keys)
     bl, bh = wilson(b, n)
     cl, ch = wilson(c, n)
     print(
         f"| **all** | {b}/{n} [{100 * bl:.0f}, {100 * bh:.0f}] | {c}/{n} [{100 * cl:.0f}, {100 * ch:.0f}] "
         f"| {g} | {lo} |"
     )
+    if len(per_pair) > 1:
+        print("\n| pair | before | after | gained | lost | p |")
+        print("|---|---|---|---|---|---|")
+        for before_file, after_file, ks in per_pair:
+            pb, pc, pg, pl = counts(before, after, ks)
+            print(
+                f"| {before_file} -> {after_file} | {pb}/{len(ks)} | {pc}/{len(ks)} | {pg} | {pl} "
+                f"| {sign_test(pg, pl):.3g} |"
+            )
     print(f"\nsign test over {g + lo} discordant pairs: p = {sign_test(g, lo):.3g}")
 
 
