@@ -392,3 +392,18 @@ def test_reach_profile_tool_fits_the_final_height(tmp_path):
     assert heights[0] < heights[1]  # the nut's grasp is the lowest the fingertips reach, the cylinder's its middle
     assert all(np.isfinite(float(v)) for row in rows for v in list(row.values())[1:])
     assert "final height = " in (tmp_path / "reach_profile.md").read_text()
+
+
+def test_policies_are_named_by_their_run_and_never_share_a_name(tmp_path):
+    """Two runs' policy.pt files are two table rows (their folders' names), not one name twice."""
+    from wgps.evaluate.cli import policy_labels
+
+    (tmp_path / "run").mkdir()
+    runs = [tmp_path / "seed0/policy.pt", tmp_path / "seed1/policy.pt", tmp_path / "run", tmp_path / "primitives.pt"]
+    assert policy_labels(runs) == ["seed0", "seed1", "run", "primitives"]
+    assert policy_labels([tmp_path / "a/policy.pt", tmp_path / "b/a/policy.pt", tmp_path / "a.pt"]) == [
+        "a",
+        "a_2",
+        "a_3",
+    ]
+    assert policy_labels([Path("policy.pt")]) == ["policy"]

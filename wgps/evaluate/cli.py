@@ -16,7 +16,8 @@ too flat, out of reach) is reported in its cells, not skipped.
 ``--objects`` takes catalogue names, mesh/USD paths (anywhere) and generated part sets ("parts-dev",
 "parts-test": every part of ``scenes/parts/<set>``). Tables and recordings name an object by its
 label: a catalogue name, or a path's file stem (other characters than letters, digits, ``-`` and
-``_`` replaced by ``_``, made unique with ``_2``, ``_3``...).
+``_`` replaced by ``_``, made unique with ``_2``, ``_3``...). A policy is named by its run folder (a file
+by its stem, a run's own ``policy.pt`` by its folder), made unique the same way.
 
 ``--random-colours`` runs each policy once more on each object, drawn in a random colour per trial
 (any hue and saturation, brightness >= 0.25; the same placements), in a column ``<object> (random
@@ -57,8 +58,23 @@ from wgps.policy.policy import camera_mismatch, load_policy, policy_file
 from wgps.workers import Pool, default_workers, learner_threads
 
 
-def _label(run: Path) -> str:
-    return run.name if run.is_dir() else run.stem
+def policy_labels(runs: list[Path]) -> list[str]:
+    """The table names of ``--policy`` runs, in order: a run folder's name, and a file's stem, except a run's
+    own ``policy.pt``, which takes its folder's name (``seed0/policy.pt`` and ``seed1/policy.pt`` are two
+    policies, not one named twice); a name already taken gets ``_2``, ``_3``..."""
+    used: set[str] = set()
+    out = []
+    for run in map(Path, runs):
+        name = run.name if run.is_dir() else run.stem
+        if run.name == "policy.pt" and run.parent.name not in ("", ".", ".."):
+            name = run.parent.name
+        unique, k = name, 1
+        while unique in used:
+            k += 1
+            unique = f"{name}_{k}"
+        used.add(unique)
+        out.append(unique)
+    return out
 
 
 def _offsets(text: str) -> list[float]:
@@ -173,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         writable_folder(args.record, "--record")
     if not args.policy and args.no_baseline:
         raise WgpsError("nothing to evaluate: give --policy, or leave out --no-baseline to evaluate the planner")
-    policies = [(_label(r), *load_policy(r)) for r in args.policy]
+    policies = [(label, *load_policy(r)) for label, r in zip(policy_labels(args.policy), args.policy)]
     # The world of the first policy's training; the planner alone runs on the default world.
     base_cfg = policies[0][2] if policies else WorldConfig().validate()
     if overrides:
