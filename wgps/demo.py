@@ -45,17 +45,21 @@ COLUMNS = [
 ]
 
 
+def unique_name(name: str, used: set[str]) -> str:
+    """``name``, or ``name_2``, ``name_3``... if taken in ``used``; the result is added to ``used``."""
+    unique, k = name, 1
+    while unique in used:
+        k += 1
+        unique = f"{name}_{k}"
+    used.add(unique)
+    return unique
+
+
 def output_stem(spec: str, used: set[str]) -> str:
     """The file-name part for ``spec``: a path's stem, sanitised as recording names are; unique in ``used``."""
     from wgps.recording import recording_path
 
-    stem = recording_path(Path("."), spec).stem
-    unique, k = stem, 1
-    while unique in used:
-        k += 1
-        unique = f"{stem}_{k}"
-    used.add(unique)
-    return unique
+    return unique_name(recording_path(Path("."), spec).stem, used)
 
 
 def object_row(spec: str) -> dict:

@@ -62,18 +62,15 @@ def policy_labels(runs: list[Path]) -> list[str]:
     """The table names of ``--policy`` runs, in order: a run folder's name, and a file's stem, except a run's
     own ``policy.pt``, which takes its folder's name (``seed0/policy.pt`` and ``seed1/policy.pt`` are two
     policies, not one named twice); a name already taken gets ``_2``, ``_3``..."""
+    from wgps.demo import unique_name
+
     used: set[str] = set()
     out = []
     for run in map(Path, runs):
         name = run.name if run.is_dir() else run.stem
         if run.name == "policy.pt" and run.parent.name not in ("", ".", ".."):
             name = run.parent.name
-        unique, k = name, 1
-        while unique in used:
-            k += 1
-            unique = f"{name}_{k}"
-        used.add(unique)
-        out.append(unique)
+        out.append(unique_name(name, used))
     return out
 
 
