@@ -400,7 +400,10 @@ class VisionConfig:
     """Objects of the dataset, the images split evenly (catalogue names, mesh paths, part sets). Adding
     the 48 of "parts-vision" read unseen parts better and the policy on it grasped worse (results/vision_shapes)."""
     random_colours: Annotated[float, Range(ge=0, le=1)] = 0.0
-    """Share of the images with the object in a random colour (any hue and saturation); 0.5 measured no gain."""
+    """Share of the images with the object in a random colour (any hue and saturation); 0.5 measured no gain.
+    At 1 the head of policy.vision_points reads the policy's random-colour images 1.5-2.2 cm off, not 3.1 cm,
+    and three seeds of the all-primitives set on it hold the cylinder at 3 cm of pose error more (57 against
+    46 of 60), but the unseen test parts less (704 against 782 of 840; results/vision_points section 8)."""
     epochs: Annotated[int, Range(ge=1)] = 40
     """Training epochs; 80 lowered the held-out error but raised it on unseen parts (results/vision_mask)."""
     batch_size: Annotated[int, Range(ge=1)] = 32
