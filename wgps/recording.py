@@ -12,8 +12,11 @@ from wgps.errors import WgpsError
 
 
 def recording_path(folder: Path, *names: str) -> Path:
-    """``folder/<name>_<name>.usda``; a mesh path contributes its file stem, odd characters become ``_``."""
-    parts = [Path(n).stem if ("/" in n or "\\" in n or "." in n) else n for n in names]
+    """``folder/<name>_<name>.usda``; a mesh or USD path contributes its file stem, odd characters become ``_``
+    (a dot in any other name too: policies ``br0.1`` and ``br0.2`` are two files)."""
+    from wgps.scene.parts import is_object_path
+
+    parts = [Path(n).stem if is_object_path(n) else n for n in names]
     slug = "_".join("".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in part) for part in parts)
     return Path(folder) / f"{slug}.usda"
 
