@@ -397,6 +397,7 @@ def test_reach_profile_tool_fits_the_final_height(tmp_path):
 def test_policies_are_named_by_their_run_and_never_share_a_name(tmp_path):
     """Two runs' policy.pt files are two table rows (their folders' names), not one name twice."""
     from wgps.evaluate.cli import policy_labels
+    from wgps.recording import recording_path
 
     (tmp_path / "run").mkdir()
     runs = [tmp_path / "seed0/policy.pt", tmp_path / "seed1/policy.pt", tmp_path / "run", tmp_path / "primitives.pt"]
@@ -407,8 +408,6 @@ def test_policies_are_named_by_their_run_and_never_share_a_name(tmp_path):
         "a_3",
     ]
     assert policy_labels([Path("policy.pt")]) == ["policy"]
-    from wgps.recording import recording_path
-
     # their recordings too: a dot in a policy's name is not a file suffix
     assert recording_path(tmp_path, "br0.1_s0", "cylinder") != recording_path(tmp_path, "br0.2_s0", "cylinder")
     assert recording_path(tmp_path, "run", "x/crate.stl") == tmp_path / "run_crate.usda"

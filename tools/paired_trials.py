@@ -86,10 +86,11 @@ def main(argv: list[str] | None = None) -> None:
         shared = [k for k in c if k in b]  # in the order of AFTER's rows
         if not shared:
             sys.exit(f"error: {a.files[i]} and {a.files[i + 1]} share no (object, trial) pairs")
-        before.update({(i, *k): b[k] for k in shared})
-        after.update({(i, *k): c[k] for k in shared})
-        keys += [(i, *k) for k in shared]
-        per_pair.append((a.files[i], a.files[i + 1], [(i, *k) for k in shared]))
+        pair_keys = [(i, *k) for k in shared]
+        before.update({pk: b[k] for pk, k in zip(pair_keys, shared)})
+        after.update({pk: c[k] for pk, k in zip(pair_keys, shared)})
+        keys += pair_keys
+        per_pair.append((a.files[i], a.files[i + 1], pair_keys))
     objects = list(dict.fromkeys(k[1] for k in keys))
 
     print("| object | before | after | gained | lost |")
