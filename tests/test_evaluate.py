@@ -14,7 +14,7 @@ from conftest import make_world
 
 from wgps.config import PROJECT_ROOT, WorldConfig, load_config
 from wgps.controller import Controller
-from wgps.evaluate.cache import BLANKED, CellCache, ObjectTrials
+from wgps.evaluate.cache import BLANKED, GIVEN_POSE, CellCache, ObjectTrials
 from wgps.evaluate.reports import wilson
 
 TINY = ["--sim.horizon", "8", "--grasp.close_steps", "2", "--grasp.return_steps", "2", "--grasp.hold_steps", "1"]
@@ -159,6 +159,7 @@ def test_cell_keys_follow_what_the_outcome_depends_on(tmp_path):
         "offset": _key(offset=0.03),
         "another offset": _key(offset=0.01),
         "blanked image": _key(name=f"policy {BLANKED}"),
+        "image at the given pose": _key(name=f"policy {GIVEN_POSE}"),
         "random colours": _key(recoloured=True),
         "trial settings": _key(settings={"trials": 2, "seed": 1}),
         "world config": _key(load_config(WorldConfig, None, ["grasp.min_lift=0.04"])),
@@ -297,7 +298,7 @@ def test_evaluate_writes_tables_and_reports_unholdable(untrained_policy):
     root = untrained_policy
     out = root / "out"
     args = ["--policy", str(root / "run"), "--objects", f"cylinder,{root / 'crate.stl'}", "--trials", "2"]
-    args += ["--pose-error", "0,0.03", "--random-colours", "--out", str(out), *TINY]
+    args += ["--pose-error", "0,0.03", "--controls", "blanked,given-pose", "--random-colours", "--out", str(out), *TINY]
     r = evaluate(*args)
     assert r.returncode == 0, r.stderr[-3000:]
     for name in (
@@ -310,17 +311,18 @@ def test_evaluate_writes_tables_and_reports_unholdable(untrained_policy):
     assert "cannot grasp" in table and "too large for the gripper" in table  # the crate is reported, not skipped
     assert "cylinder (random colours)" in table and "sees no image" in table
     rob = (out / "robustness.csv").read_text()
-    assert "image blanked" in rob and rob.count("\n") == 1 + 2 * 3
+    assert "image blanked" in rob and "image at given pose" in rob and rob.count("\n") == 1 + 2 * 4
     # every trial of every measured cell, with its reason: 3 success cells (the policy's on the cylinder in
-    # random colours among them) + 6 robustness cells, 2 trials each
+    # random colours among them) + 8 robustness cells, 2 trials each
     trials_csv = (out / "trials.csv").read_text().splitlines()
-    assert len(trials_csv) == 1 + 9 * 2 and trials_csv[0].startswith("variant,object,pose_error_m,trial,success,reason")
+    assert len(trials_csv) == 1 + 11 * 2
+    assert trials_csv[0].startswith("variant,object,pose_error_m,trial,success,reason")
     # an 8-step episode reaches nothing: the planner's and the untrained policy's trials are all misses
     assert all(line.split(",")[5] in ("missed", "pushed away") for line in trials_csv[1:])
     # run again: every result comes from cells.json, the tables are the same
     r2 = evaluate(*args)
     assert r2.returncode == 0, r2.stderr[-3000:]
-    assert "(0 results measured, 9 reused" in r2.stdout
+    assert "(0 results measured, 11 reused" in r2.stdout
     assert (out / "success.md").read_text() == table and (out / "robustness.csv").read_text() == rob
 
 
@@ -342,6 +344,10 @@ def test_evaluate_missing_inputs_are_one_line(untrained_policy, tmp_path):
     assert r.returncode == 2 and "missing.stl" in r.stderr and "Traceback" not in r.stderr
     r = evaluate("--objects", "cylinder", "--pose-error", "0.03", "--robust-objects", "nut", "--out", str(tmp_path))
     assert r.returncode == 2 and r.stderr.strip().splitlines() == ["error: --robust-objects 'nut': not among --objects"]
+    r = evaluate("--objects", "cylinder", "--pose-error", "0.03", "--controls", "blanked,dim", "--out", str(tmp_path))
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        "error: --controls 'blanked,dim': choose from blanked, given-pose (comma-separated), or 'none'"
+    ]
 
 
 @pytest.mark.slow

@@ -142,6 +142,25 @@ def test_object_colours_change_only_the_objects_pixels(cylinder_world):
     w.set_object_colours(None)
 
 
+def test_image_at_the_given_pose_draws_the_object_where_the_planner_was_told(cylinder_world):
+    """render(object_at_given_pose) shows the object as if it stood at the wrong pose given to the planner:
+    the image of a world where it really stands there; the simulation keeps the true pose."""
+    w = cylinder_world
+    cond, err, dyaw = np.array([[0.01, -0.02, 0.4]]), np.array([[0.03, 0.01, 0.0]]), np.array([0.3])
+    w.reset(cond + np.array([[0.03, 0.01, 0.3]]))
+    there = w.render()[0]
+    w.reset(cond, object_pose_error=err, yaw_error=dyaw)
+    true_pose = w.object_poses()
+    seen = w.render()[0]
+    shown = w.render(object_at_given_pose=True)[0]
+    assert np.array_equal(w.object_poses(), true_pose) and np.array_equal(w.render()[0], seen)
+    assert np.any(shown != seen, axis=-1).sum() > 10  # the object moved in the image
+    assert np.any(shown != there, axis=-1).mean() < 0.002  # and stands where it would (a few edge pixels)
+    w.reset(cond)
+    assert np.array_equal(w.render(object_at_given_pose=True)[0], w.render()[0])  # no error: the true image
+    w.reset()
+
+
 def test_bad_torques_and_nan(cylinder_world):
     w = cylinder_world
     w.reset()

@@ -379,6 +379,8 @@ class World:
         q[self.arm_coords] = self.initial_q
         q[self.finger_coords] = self.gripper.stroke
         self.grasps, self.true_grasps = [], []
+        # [W, 4, 4] world-frame move from the true object pose to the one given to the planner
+        self._given_from_true = np.tile(np.eye(4), (W, 1, 1))
         targets = np.zeros((W, N_POINTS, 3))
         believed_targets = np.zeros((W, N_POINTS, 3))
         for w in range(W):
@@ -393,6 +395,7 @@ class World:
                 believed = self.object_pose(conditions[w] + np.array([0.0, 0.0, dyaw]))
                 believed[:3, 3] += dp
                 g = plan_grasp(self.task.object_mesh, believed, self.task.table_top_z, self.gripper)
+                self._given_from_true[w] = believed @ np.linalg.inv(pose)
             self.grasps.append(g)
             self.true_grasps.append(true)
             targets[w] = self.points_at(true.tool_pose[None])[0]
@@ -802,8 +805,14 @@ class World:
 
     # -- rendering ---------------------------------------------------------------------------
 
-    def render(self) -> np.ndarray:
-        """[W, H, W_px, 3] uint8 RGB images of each world from the scene's fixed camera."""
+    def render(self, object_at_given_pose: bool = False) -> np.ndarray:
+        """[W, H, W_px, 3] uint8 RGB images of each world from the scene's fixed camera.
+
+        ``object_at_given_pose``: draw each world's object moved by the error of the pose given to the
+        planner (:meth:`reset`), as if it stood where the planner was told, carried along when it moves;
+        the simulation is untouched. An image that agrees with the wrong pose: the control that shows
+        whether a policy's tolerance of that error comes from what it sees.
+        """
         from newton.sensors import SensorCamera
 
         cam = self.task.camera
@@ -822,8 +831,22 @@ class World:
             image = sensor.allocate_image_color(self.num_worlds, cc.width, cc.height)
             self._camera = (sensor, rays, transforms, image)
         sensor, rays, transforms, image = self._camera
-        self.model.bvh_refit_shapes(self.state_0)
-        sensor.update(self.state_0, transforms, rays, color_image=image)
+        true_body_q = None
+        if object_at_given_pose and self.misled:
+            true_body_q = wp.clone(self.state_0.body_q)
+            body_q = true_body_q.numpy().copy()  # on the CPU numpy() is a view of the clone
+            for w, b in enumerate(self.object_body):
+                m = np.eye(4)
+                m[:3, :3], m[:3, 3] = matrix_from_quat(body_q[b, 3:].astype(np.float64)), body_q[b, :3]
+                m = self._given_from_true[w] @ m
+                body_q[b, :3], body_q[b, 3:] = m[:3, 3], quat_from_matrix(m[:3, :3])
+            self.state_0.body_q.assign(body_q)
+        try:
+            self.model.bvh_refit_shapes(self.state_0)
+            sensor.update(self.state_0, transforms, rays, color_image=image)
+        finally:
+            if true_body_q is not None:
+                wp.copy(self.state_0.body_q, true_body_q)
         rgba = image.numpy().view(np.uint8).reshape(self.num_worlds, cc.height, cc.width, 4)
         return np.ascontiguousarray(rgba[..., :3])
 

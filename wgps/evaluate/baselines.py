@@ -83,3 +83,26 @@ class BlankedImage(Controller):
         self, x: np.ndarray, t: int, noise: np.ndarray | None = None, image: np.ndarray | None = None
     ) -> np.ndarray:
         return self.policy.act(x, t, noise, image=np.zeros_like(image))
+
+
+class GivenPoseImage(Controller):
+    """A policy whose images show the object where the planner was told it is (moved by the pose
+    error, :meth:`wgps.world.World.render`): its image agrees with its wrong target points, so it has
+    nothing to correct by. Unlike a black image, this one is like those it was trained on.
+    """
+
+    observes = True
+
+    def __init__(self, policy: Controller):
+        self.policy = policy
+        self.world = None
+
+    def begin(self, world) -> None:
+        self.world = world
+        self.policy.begin(world)
+
+    def act(
+        self, x: np.ndarray, t: int, noise: np.ndarray | None = None, image: np.ndarray | None = None
+    ) -> np.ndarray:
+        # needs_image stays False: the sampler's image (the object where it is) would be rendered for nothing
+        return self.policy.act(x, t, noise, image=self.world.render(object_at_given_pose=True))

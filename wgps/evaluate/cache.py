@@ -20,6 +20,8 @@ from wgps.files import atomic_write, code_version
 
 #: Suffix of a variant's name whose image is blanked (part of the cell key).
 BLANKED = "(image blanked)"
+#: Suffix of a variant's name whose image shows the object at the pose given to the planner (part of the key).
+GIVEN_POSE = "(image at given pose)"
 #: Suffix of an object's column whose object is drawn in random colours (``--random-colours``).
 RECOLOURED = "(random colours)"
 
@@ -84,7 +86,8 @@ class ObjectTrials:
     def cell_key(self, name: str, digest: str, offset: float | None, recoloured: bool = False) -> str:
         """The key of variant ``name`` (``digest`` says what it is) at pose error ``offset``, the object in
         its own colour or (``recoloured``) in the random colours of ``--random-colours``."""
-        parts = (self.key, digest, name.endswith(BLANKED), offset) + (("random colours",) if recoloured else ())
+        image = next((c for c in (BLANKED, GIVEN_POSE) if name.endswith(c)), "as seen")
+        parts = (self.key, digest, image, offset) + (("random colours",) if recoloured else ())
         return _digest(*parts)
 
     def cached(self, key: str) -> list[dict] | None:

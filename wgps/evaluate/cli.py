@@ -25,8 +25,11 @@ colours)``: a policy that finds the object, not its colour, keeps its rate there
 
 ``--pose-error`` gives the planner (and so the policy's target points) an object position wrong
 by each offset [m] in a random direction on the table; success against offset for each policy,
-for the same policy with its image blanked, and for the open-loop baseline, in
+for the same policy under each image control of ``--controls``, and for the open-loop baseline, in
 ``robustness.md``/``.csv``/``.png``, on each object of ``--robust-objects`` (default: the first).
+The controls say whether a policy's tolerance of the error comes from its image: ``blanked``
+(black images), ``given-pose`` (the object drawn where the planner was told it is, moved along
+when it moves: images like the training ones that agree with the wrong target points).
 
 Every result (one policy variant on one object at one pose error) is kept in ``<out>/cells.json``
 as soon as it is measured, keyed by the policy file's content, the world configuration, the
@@ -50,8 +53,8 @@ import numpy as np
 
 from wgps.config import WorldConfig, apply_overrides, from_dict, split_cli_overrides, to_dict, with_object
 from wgps.errors import WgpsError, cli_main
-from wgps.evaluate.baselines import PLANNER, BlankedImage, OpenLoopPlanner
-from wgps.evaluate.cache import BLANKED, RECOLOURED, CellCache, ObjectTrials, file_digest
+from wgps.evaluate.baselines import PLANNER, BlankedImage, GivenPoseImage, OpenLoopPlanner
+from wgps.evaluate.cache import BLANKED, GIVEN_POSE, RECOLOURED, CellCache, ObjectTrials, file_digest
 from wgps.evaluate.reports import write_diagnostics, write_robustness, write_success_table
 from wgps.files import writable_folder
 from wgps.policy.policy import camera_mismatch, load_policy, policy_file
@@ -72,6 +75,21 @@ def policy_labels(runs: list[Path]) -> list[str]:
             name = run.parent.name
         out.append(unique_name(name, used))
     return out
+
+
+#: ``--controls``: name -> (suffix of the variant's name, wrapper of the policy)
+CONTROLS = {"blanked": (BLANKED, BlankedImage), "given-pose": (GIVEN_POSE, GivenPoseImage)}
+
+
+def _controls(text: str) -> list[str]:
+    """The ``--controls`` list, in the order given ('none': no control)."""
+    names = [c.strip() for c in text.split(",") if c.strip()]
+    if names == ["none"]:
+        return []
+    stray = [c for c in names if c not in CONTROLS]
+    if stray or not names:
+        raise WgpsError(f"--controls {text!r}: choose from {', '.join(CONTROLS)} (comma-separated), or 'none'")
+    return list(dict.fromkeys(names))
 
 
 def _offsets(text: str) -> list[float]:
@@ -151,6 +169,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--pose-error", default=None, help="comma-separated offsets [m] of the given object position")
     p.add_argument("--robust-objects", default=None, help="objects of --objects for --pose-error (default: the first)")
     p.add_argument(
+        "--controls",
+        default="blanked",
+        help=f"comma-separated image controls at each --pose-error: {', '.join(CONTROLS)} (or 'none')",
+    )
+    p.add_argument(
         "--random-colours",
         action="store_true",
         help="also run each policy with each object drawn in a random colour per trial (column '<object> "
@@ -177,6 +200,7 @@ def main(argv: list[str] | None = None) -> int:
         raise WgpsError(f"--spread {args.spread}: must be a finite distance >= 0 [m]")
     objects = object_list(args.objects)
     offsets = _offsets(args.pose_error) if args.pose_error else []
+    controls = _controls(args.controls)
     robust_objects = object_list(args.robust_objects) if args.robust_objects else objects[:1]
     stray = [o for o in robust_objects if o not in objects]
     if stray:
@@ -243,9 +267,9 @@ def main(argv: list[str] | None = None) -> int:
             for offset in offsets:
                 err = _pose_errors(args.trials, offset, np.random.default_rng(args.seed + 1000 + int(1e4 * offset)))
                 for name, pol, digest in variants:
-                    pairs = (
-                        [(name, pol)] if name == PLANNER else [(name, pol), (f"{name} {BLANKED}", BlankedImage(pol))]
-                    )
+                    pairs = [(name, pol)]
+                    if name != PLANNER:
+                        pairs += [(f"{name} {CONTROLS[c][0]}", CONTROLS[c][1](pol)) for c in controls]
                     for variant, ctrl in pairs:
                         key = trials.cell_key(variant, digest, offset)
                         cells.append(_Cell(label, True, variant, trials, key, ctrl, offset, err, None))
