@@ -82,6 +82,25 @@ def test_paired_trials_tool_pairs_trials_and_tests_the_discordant_ones(tmp_path)
     assert r.returncode != 0 and "even number" in r.stderr and "Traceback" not in r.stderr
 
 
+def test_paired_trials_tool_compares_a_column_trial_by_trial(tmp_path):
+    """--column: per-trial numbers paired by trial. After = before + 1 cm on trials 0-3 and - 1 cm on
+    trial 4 (an empty cell is left out): mean difference 0.6 cm, 4 larger, 1 smaller."""
+    header = "variant,object,pose_error_m,trial,success,reach_xy_cm\n"
+    rows = "".join(f"a,cyl,0.03,{i},False,{i}\n" for i in range(5)) + "a,cyl,0.03,5,False,\n"
+    rows += "".join(f"b,cyl,0.03,{i},True,{i + (1 if i < 4 else -1)}\n" for i in range(6))
+    (tmp_path / "t.csv").write_text(header + rows)
+    run = [sys.executable, "tools/paired_trials.py", f"{tmp_path / 't.csv'}#a", f"{tmp_path / 't.csv'}#b"]
+    r = subprocess.run(
+        [*run, "--pose-error", "0.03", "--column", "reach_xy_cm"], cwd=PROJECT_ROOT, capture_output=True, text=True
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    # sd of (1, 1, 1, 1, -1) is 0.894: half-width 1.96 * 0.894 / sqrt(5) = 0.78
+    assert "| cyl | 5 | 2.00 | 2.60 | +0.60 [-0.18, +1.38] | 4 | 1 |" in r.stdout
+    assert "over 5 pairs that differ: p = 0.375" in r.stdout
+    r = subprocess.run([*run, "--column", "lift"], cwd=PROJECT_ROOT, capture_output=True, text=True)
+    assert r.returncode != 0 and "no column 'lift'" in r.stderr and "Traceback" not in r.stderr
+
+
 # -- the cell cache ----------------------------------------------------------------------------------
 
 

@@ -12,6 +12,13 @@ per-object rows and the test then count every pair's trials, and a table gives e
 A file may name its variant as ``PATH#VARIANT`` (over ``--before-variant``/``--after-variant``):
 
     python tools/paired_trials.py base.csv#base_s0 new.csv#new_s0 base.csv#base_s1 new.csv#new_s1
+
+``--column`` compares a per-trial number instead of success, e.g. ``reach_xy_cm`` (how far the grasp
+closed from the true object's): the means of each, the mean paired difference with a 95% interval
+(normal approximation) and a sign test over the pairs that differ.
+
+    python tools/paired_trials.py 'ev/trials.csv#s0' 'ev/trials.csv#s0 (image at given pose)' \
+        --pose-error 0.03 --column reach_xy_cm
 """
 
 from __future__ import annotations
@@ -35,27 +42,37 @@ def sign_test(gained: int, lost: int) -> float:
     return min(1.0, 2 * tail)
 
 
-def read_trials(path: Path, variant: str, pose_error: str) -> dict[tuple[str, int], bool]:
-    """{(object, trial): success} of one variant at one pose error ("" is none) in a trials.csv."""
+def read_trials(
+    path: Path, variant: str, pose_error: str, column: str | None = None
+) -> dict[tuple[str, int], bool | float]:
+    """{(object, trial): success} of one variant at one pose error ("" is none) in a trials.csv, or
+    with ``column`` that column's number (trials where it is empty are left out)."""
     if not path.is_file():
         sys.exit(f"error: no trials file at {path}")
     out = {}
     with path.open() as f:
-        for row in csv.DictReader(f):
+        rows = csv.DictReader(f)
+        if column is not None and column not in (rows.fieldnames or []):
+            sys.exit(f"error: {path} has no column {column!r} (it has {', '.join(rows.fieldnames or [])})")
+        for row in rows:
             if variant != "*" and row["variant"] != variant:
                 continue
             if (row["pose_error_m"] or "0") != (pose_error or "0"):
                 continue
-            out[(row["object"], int(row["trial"]))] = row["success"] == "True"
+            key = (row["object"], int(row["trial"]))
+            if column is None:
+                out[key] = row["success"] == "True"
+            elif row[column] != "":
+                out[key] = float(row[column])
     if not out:
         sys.exit(f"error: no trials of variant {variant!r} at pose error {pose_error or 0} in {path}")
     return out
 
 
-def read_spec(spec: str, default_variant: str, pose_error: str) -> dict[tuple[str, int], bool]:
+def read_spec(spec: str, default_variant: str, pose_error: str, column: str | None = None) -> dict:
     """:func:`read_trials` of ``PATH`` or ``PATH#VARIANT``."""
     path, _, variant = spec.partition("#")
-    return read_trials(Path(path), variant or default_variant, pose_error)
+    return read_trials(Path(path), variant or default_variant, pose_error, column)
 
 
 def counts(before: dict, after: dict, keys: list) -> tuple[int, int, int, int]:
@@ -68,12 +85,51 @@ def counts(before: dict, after: dict, keys: list) -> tuple[int, int, int, int]:
     )
 
 
+def differences(before: dict, after: dict, keys: list) -> tuple[float, float, float, float, int, int]:
+    """(before's mean, after's, mean of after - before, half-width of its 95% interval, pairs where
+    after is larger, pairs where it is smaller) over ``keys``."""
+    d = [after[k] - before[k] for k in keys]
+    n = len(d)
+    mean = sum(d) / n
+    sd = math.sqrt(sum((x - mean) ** 2 for x in d) / (n - 1)) if n > 1 else math.nan
+    return (
+        sum(before[k] for k in keys) / n,
+        sum(after[k] for k in keys) / n,
+        mean,
+        1.96 * sd / math.sqrt(n),
+        sum(x > 0 for x in d),
+        sum(x < 0 for x in d),
+    )
+
+
+def print_differences(before: dict, after: dict, keys: list, objects: list, per_pair: list, column: str) -> None:
+    """The tables of ``--column``: per object, pooled, and per pair."""
+
+    def row(label, ks):
+        b, c, m, h, up, down = differences(before, after, ks)
+        return f"| {label} | {len(ks)} | {b:.2f} | {c:.2f} | {m:+.2f} [{m - h:+.2f}, {m + h:+.2f}] | {up} | {down} |"
+
+    head = "| {} | trials | before | after | after - before [95%] | larger | smaller |\n" + "|---" * 7 + "|"
+    print(f"{column}, trial by trial\n")
+    print(head.format("object"))
+    for obj in objects:
+        print(row(obj, [k for k in keys if k[1] == obj]))
+    print(row("**all**", keys))
+    if len(per_pair) > 1:
+        print("\n" + head.format("pair"))
+        for before_file, after_file, ks in per_pair:
+            print(row(f"{before_file} -> {after_file}", ks))
+    _, _, _, _, up, down = differences(before, after, keys)
+    print(f"\nsign test over {up + down} pairs that differ: p = {sign_test(up, down):.3g}")
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("files", nargs="+", help="BEFORE AFTER [BEFORE AFTER ...]: trials.csv files, each PATH[#VARIANT]")
     p.add_argument("--before-variant", default="*", help="variant name in each BEFORE (* for any)")
     p.add_argument("--after-variant", default="*", help="variant name in each AFTER (* for any)")
     p.add_argument("--pose-error", default="", help="pose error in m as written in the csv (default none)")
+    p.add_argument("--column", default=None, help="compare this per-trial number (e.g. reach_xy_cm), not success")
     a = p.parse_args(argv)
     if len(a.files) % 2:
         sys.exit(f"error: {len(a.files)} files given; they pair as BEFORE AFTER, so give an even number")
@@ -81,8 +137,8 @@ def main(argv: list[str] | None = None) -> None:
     # Pooled over pairs: the key carries the pair's index, so seed 0's trial 3 never meets seed 1's.
     before, after, keys, per_pair = {}, {}, [], []
     for i in range(0, len(a.files), 2):
-        b = read_spec(a.files[i], a.before_variant, a.pose_error)
-        c = read_spec(a.files[i + 1], a.after_variant, a.pose_error)
+        b = read_spec(a.files[i], a.before_variant, a.pose_error, a.column)
+        c = read_spec(a.files[i + 1], a.after_variant, a.pose_error, a.column)
         shared = [k for k in c if k in b]  # in the order of AFTER's rows
         if not shared:
             sys.exit(f"error: {a.files[i]} and {a.files[i + 1]} share no (object, trial) pairs")
@@ -92,6 +148,9 @@ def main(argv: list[str] | None = None) -> None:
         keys += pair_keys
         per_pair.append((a.files[i], a.files[i + 1], pair_keys))
     objects = list(dict.fromkeys(k[1] for k in keys))
+    if a.column is not None:
+        print_differences(before, after, keys, objects, per_pair, a.column)
+        return
 
     print("| object | before | after | gained | lost |")
     print("|---|---|---|---|---|")
