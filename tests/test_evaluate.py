@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -105,7 +106,8 @@ def test_paired_trials_tool_compares_a_column_trial_by_trial(tmp_path):
 
 
 def _trial(success: bool, reason: str = "held") -> dict:
-    return {"success": success, "reason": reason, "final_eef_cm": 0.5, "reach_xy_cm": 0.2, "reach_z_cm": 0.1}
+    reach = {"reach_xy_cm": 0.2, "reach_closing_cm": 0.12, "reach_lateral_cm": 0.16, "reach_z_cm": 0.1}
+    return {"success": success, "reason": reason, "final_eef_cm": 0.5, **reach}
 
 
 def test_cell_cache_round_trip(tmp_path):
@@ -266,6 +268,8 @@ def test_trials_judge_a_reached_grasp_a_success_and_a_missed_one_a_failure():
     assert (held["reason"], missed["reason"]) == ("held", "missed")
     assert held["reach_xy_cm"] < 2.0 and abs(held["reach_z_cm"]) < 2.0 and held["final_eef_cm"] < 2.0  # measured 1.2
     assert missed["reach_xy_cm"] + abs(missed["reach_z_cm"]) > 10.0 and missed["lift_cm"] < 0.5
+    for t in (held, missed):  # the horizontal reach splits into its parts along and square to the closing
+        assert math.isclose(math.hypot(t["reach_closing_cm"], t["reach_lateral_cm"]), t["reach_xy_cm"], abs_tol=2e-3)
 
 
 @pytest.fixture(scope="module")

@@ -100,6 +100,10 @@ class GraspOutcome:
     """[W] horizontal distance of the grasp centre from the true object's planned grasp at the episode's end [m]."""
     reach_z: np.ndarray
     """[W] height of the grasp centre above the true object's planned grasp at the episode's end [m]."""
+    reach_closing: np.ndarray
+    """[W] of ``reach_xy``, the part along the fingers' (horizontal) closing direction [m]."""
+    reach_lateral: np.ndarray
+    """[W] of ``reach_xy``, the part square to the closing direction, along the finger pads [m]."""
     pushed: np.ndarray
     """[W] how far the object moved on the table during the episode, before the fingers closed [m]."""
     closed_offset: np.ndarray
@@ -658,7 +662,13 @@ class World:
     def grasp(self) -> GraspOutcome:
         """Close the gripper, return the arm to its initial configuration, and judge each world."""
         cfg = self.cfg.grasp
-        reach = self.hand_poses()[:, :3, 3] - np.stack([t.tool_pose[:3, 3] for t in self.true_grasps])
+        hands = self.hand_poses()
+        reach = hands[:, :3, 3] - np.stack([t.tool_pose[:3, 3] for t in self.true_grasps])
+        # The reach's horizontal part along the fingers' closing direction (which closing can take up, by
+        # pushing the part between the fingers) and square to it (which it cannot).
+        closing = hands[:, :2, 1] / np.maximum(np.linalg.norm(hands[:, :2, 1], axis=1, keepdims=True), 1e-9)
+        reach_closing = np.abs(np.sum(reach[:, :2] * closing, axis=1))
+        reach_lateral = np.abs(reach[:, 0] * closing[:, 1] - reach[:, 1] * closing[:, 0])
         pushed = np.linalg.norm((self.object_poses()[:, :3] - self._object_start)[:, :2], axis=1)
         q_now, _ = self.joint_state()
         # [K, W, 7] arm targets: (a descent,) held while closing, then a cosine blend back to the initial
@@ -728,6 +738,8 @@ class World:
             slip=slip,
             reach_xy=np.linalg.norm(reach[:, :2], axis=1),
             reach_z=reach[:, 2],
+            reach_closing=reach_closing,
+            reach_lateral=reach_lateral,
             pushed=pushed,
             closed_offset=closed_offset,
             reason=reason.astype(object),

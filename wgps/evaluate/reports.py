@@ -145,6 +145,8 @@ REASONS = ("held", "missed", "pushed away", "slipped", "dropped on return")
 DIAGNOSTICS = (
     ("final_eef_cm", "final eef error [cm]"),
     ("reach_xy_cm", "xy off grasp [cm]"),
+    ("reach_closing_cm", "of it along the closing [cm]"),
+    ("reach_lateral_cm", "of it square to the closing [cm]"),
     ("reach_z_cm", "z above grasp [cm]"),
     ("lift_cm", "lift [cm]"),
 )
@@ -180,7 +182,8 @@ def write_diagnostics(rows: list[dict], robust: list[dict], out: Path) -> str:
     table = "\n".join(lines)
     (out / "diagnostics.md").write_text(
         "Why trials failed, per cell (counts of each outcome), and the mean final eef error, offset of the grasp\n"
-        "centre from the true object's grasp at the episode's end and object lift; for a policy with the vision\n"
+        "centre from the true object's grasp at the episode's end (horizontal, its parts along the fingers'\n"
+        "closing direction and square to it, and height) and object lift; for a policy with the vision\n"
         "head (policy.vision_points, sighted), that head's mean error on the grasping posture's points over the\n"
         "episode. Every trial: trials.csv.\n\n" + table + "\n"
     )

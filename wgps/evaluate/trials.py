@@ -52,6 +52,8 @@ class TrialResult:
                 "final_eef_cm": round(100 * float(eef[w]), 3),
                 "reach_xy_cm": round(100 * float(o.reach_xy[w]), 3),
                 "reach_z_cm": round(100 * float(o.reach_z[w]), 3),
+                "reach_closing_cm": round(100 * float(o.reach_closing[w]), 3),
+                "reach_lateral_cm": round(100 * float(o.reach_lateral[w]), 3),
                 "pushed_cm": round(100 * float(o.pushed[w]), 3),
                 "lift_cm": round(100 * float(o.lift[w]), 3),
                 "slip_mm": round(1000 * float(o.slip[w]), 2),
