@@ -8,7 +8,8 @@
 2. Generalisation: every policy (and the open-loop planner) on the six objects, ``--trials``
    random placements each -> ``<out>/success.{md,csv,png}``, ``diagnostics.md``, ``trials.csv``.
 3. Robustness: the all-primitives policy and the best pair (the pair set with the most successes
-   pooled over the novel objects), sighted and with the image blanked, and the planner, with the
+   pooled over the novel objects), sighted, with the image blanked and with the object drawn at the
+   given pose (``wgps.evaluate --controls``), and the planner, with the
    given object position wrong by 0-5 cm, on the cylinder and on the nut ->
    ``<out>/robustness/robustness.{md,csv,png}``.
 Every measured cell is kept in ``cells.json`` (see ``wgps.evaluate``): a rerun after a kill, or

@@ -1,4 +1,4 @@
-"""Baselines a learned policy is compared with: the open-loop planner, and the policy without its image."""
+"""Baselines a learned policy is compared with: the open-loop planner, and the policy under image controls."""
 
 from __future__ import annotations
 
@@ -68,7 +68,10 @@ class OpenLoopPlanner(Controller):
 
 
 class BlankedImage(Controller):
-    """A policy that sees only black images: what it does without its visual input."""
+    """A policy that sees only black images: what it does without its visual input. No training image
+    is black: the all-primitives policies stopped about 4.4 cm above the grasp with it, where they reach
+    the grasp's height with their images (results/given_pose), so its misses measure a broken input
+    as much as a missing correction (:class:`GivenPoseImage` is the control without that)."""
 
     needs_image = True
     observes = True

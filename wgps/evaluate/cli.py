@@ -27,9 +27,10 @@ colours)``: a policy that finds the object, not its colour, keeps its rate there
 by each offset [m] in a random direction on the table; success against offset for each policy,
 for the same policy under each image control of ``--controls``, and for the open-loop baseline, in
 ``robustness.md``/``.csv``/``.png``, on each object of ``--robust-objects`` (default: the first).
-The controls say whether a policy's tolerance of the error comes from its image: ``blanked``
-(black images), ``given-pose`` (the object drawn where the planner was told it is, moved along
-when it moves: images like the training ones that agree with the wrong target points).
+The controls say whether a policy's tolerance of the error comes from its image: ``given-pose``
+(the object drawn where the planner was told it is, moved along when it moves: images like the
+training ones that agree with the wrong target points) and ``blanked`` (black images, unlike any
+it was trained on: a policy may stop short above the part, so its misses say less).
 
 Every result (one policy variant on one object at one pose error) is kept in ``<out>/cells.json``
 as soon as it is measured, keyed by the policy file's content, the world configuration, the
@@ -170,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--robust-objects", default=None, help="objects of --objects for --pose-error (default: the first)")
     p.add_argument(
         "--controls",
-        default="blanked",
+        default="blanked,given-pose",
         help=f"comma-separated image controls at each --pose-error: {', '.join(CONTROLS)} (or 'none')",
     )
     p.add_argument(
