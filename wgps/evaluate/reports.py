@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from wgps.evaluate.cache import BLANKED, GIVEN_POSE
+
 
 def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
     """95% Wilson score interval of a success rate."""
@@ -112,6 +114,14 @@ def write_robustness(rows: list[dict], out: Path) -> str:
         "|---" * (len(offsets) + 2) + "|",
     ]
     fig, axes = plt.subplots(1, len(objects), figsize=(6 * len(objects), 4), squeeze=False)
+    # A colour per policy, a line style per image control: a policy and its controls read as one family.
+    styles = {"": "o-", GIVEN_POSE: "s--", BLANKED: "x:"}
+
+    def family(variant: str) -> tuple[str, str]:
+        control = next((c for c in (GIVEN_POSE, BLANKED) if variant.endswith(" " + c)), "")
+        return variant.removesuffix(" " + control) if control else variant, control
+
+    colours = {f: f"C{i % 10}" for i, f in enumerate(dict.fromkeys(family(r["variant"])[0] for r in rows))}
     for obj, ax in zip(objects, axes[0]):
         mine = [r for r in rows if r["object"] == obj]
         for v in dict.fromkeys(r["variant"] for r in mine):
@@ -119,8 +129,9 @@ def write_robustness(rows: list[dict], out: Path) -> str:
             rate = [r["successes"] / max(1, r["trials"]) for r in vr]
             ci = np.array([wilson(r["successes"], r["trials"]) for r in vr])
             x = [100 * r["offset_m"] for r in vr]
-            ax.plot(x, rate, "o-", label=v)
-            ax.fill_between(x, ci[:, 0], ci[:, 1], alpha=0.15)
+            name, control = family(v)
+            ax.plot(x, rate, styles[control], color=colours[name], label=v)
+            ax.fill_between(x, ci[:, 0], ci[:, 1], color=colours[name], alpha=0.06 if control else 0.15)
             cells = " | ".join(f"{r['successes']}/{r['trials']} ({rt:.0%})" for r, rt in zip(vr, rate))
             lines.append(f"| {obj} | {v} | {cells} |")
         ax.set_title(obj)
