@@ -104,6 +104,32 @@ def test_box_grasp_closes_across_faces():
     assert g.tool_pose[:3, 2] @ np.array([0, 0, -1.0]) == pytest.approx(1.0)
 
 
+def test_free_closing_turns_only_grasps_whose_yaw_is_free():
+    """A sphere and an upright cylinder close along free_closing; a box keeps its narrow side."""
+    import trimesh
+
+    along_x = np.array([1.0, 0.0, 0.0])
+    for mesh in (trimesh.creation.icosphere(radius=0.025), trimesh.creation.cylinder(radius=0.02, height=0.06)):
+        mesh.apply_translation([0, 0, -mesh.bounds[0, 2]])
+        assert abs(plan_grasp(mesh, np.eye(4), 0.0, GripperGeometry()).tool_pose[:3, 1] @ along_x) < 1e-6
+        g = plan_grasp(mesh, np.eye(4), 0.0, GripperGeometry(), free_closing=along_x)
+        np.testing.assert_allclose(g.tool_pose[:3, 1], along_x, atol=1e-9)
+        np.testing.assert_allclose(g.tool_pose[:3, 0], np.cross(along_x, [0, 0, -1.0]), atol=1e-9)  # right-handed
+    box = trimesh.creation.box(extents=(0.06, 0.04, 0.05))
+    box.apply_translation([0, 0, 0.025])
+    g = plan_grasp(box, np.eye(4), 0.0, GripperGeometry(), free_closing=along_x)
+    assert abs(g.tool_pose[:3, 1] @ np.array([0.0, 1.0, 0.0])) == pytest.approx(1.0)  # across its 4 cm side
+
+
+def test_camera_depth_closing_is_the_view_direction_in_the_table_plane(cylinder_world):
+    from wgps.world import camera_depth_direction
+
+    d = camera_depth_direction(cylinder_world.task)
+    view = -np.asarray(cylinder_world.task.camera.camera_to_world)[:3, 2]
+    assert d[2] == 0.0 and np.linalg.norm(d) == pytest.approx(1.0)
+    assert abs(d[:2] @ view[:2]) == pytest.approx(np.linalg.norm(view[:2]))  # parallel to the view, either sign
+
+
 def test_object_too_large_for_gripper():
     import trimesh
 

@@ -161,6 +161,11 @@ class GraspConfig:
     """Physics substeps per control step of the grasp routine on MuJoCo (Featherstone's: sim.grasp_substeps)."""
     mujoco_timeconst: Annotated[float, Range(gt=0)] = 0.01
     """MuJoCo's contact time constant [s] (solref, critically damped); at least two substeps."""
+    free_closing: Literal["preferred", "camera_depth"] = "preferred"
+    """Closing direction of a grasp whose yaw is free (a sphere, an upright cylinder): "preferred" (world y,
+    Baxter's right hand at its initial pose) or "camera_depth" (the stage camera's viewing direction in the
+    table plane, where the image places a part worst). The closing fingers take up an offset along the
+    closing direction, about 3 cm, but one of 1.5-2 cm square to it drops the part (results/given_pose)."""
     descend: bool = True
     """Before closing, where the jaw ended above the grasping posture's height (by at most descend_max),
     level it (approach straight down) and lower it to that height, keeping the xy and yaw the episode ended

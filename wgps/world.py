@@ -171,6 +171,8 @@ class World:
         self.task = task or load_task(cfg.scene)
         _check_resolution(self.task, cfg)
         self.gripper = GripperGeometry(pad_tilt=math.radians(cfg.gripper.pad_tilt_deg))
+        #: [3] closing direction of grasps whose yaw is free (grasp.free_closing); None: the planner's own
+        self.free_closing = camera_depth_direction(self.task) if cfg.grasp.free_closing == "camera_depth" else None
         self.dt = 1.0 / cfg.sim.control_hz
 
         if _template is None:
@@ -391,14 +393,14 @@ class World:
             pose = self.object_pose(conditions[w])
             q[self.object_coords[w] : self.object_coords[w] + 3] = pose[:3, 3]
             q[self.object_coords[w] + 3 : self.object_coords[w] + 7] = quat_from_matrix(pose[:3, :3])
-            true = plan_grasp(self.task.object_mesh, pose, self.task.table_top_z, self.gripper)
+            true = plan_grasp(self.task.object_mesh, pose, self.task.table_top_z, self.gripper, self.free_closing)
             g = true
             dp = np.zeros(3) if object_pose_error is None else np.asarray(object_pose_error[w], dtype=np.float64)
             dyaw = 0.0 if yaw_error is None else float(yaw_error[w])
             if np.any(dp != 0) or dyaw != 0:
                 believed = self.object_pose(conditions[w] + np.array([0.0, 0.0, dyaw]))
                 believed[:3, 3] += dp
-                g = plan_grasp(self.task.object_mesh, believed, self.task.table_top_z, self.gripper)
+                g = plan_grasp(self.task.object_mesh, believed, self.task.table_top_z, self.gripper, self.free_closing)
                 self._given_from_true[w] = believed @ np.linalg.inv(pose)
             self.grasps.append(g)
             self.true_grasps.append(true)
@@ -861,6 +863,24 @@ class World:
                 wp.copy(self.state_0.body_q, true_body_q)
         rgba = image.numpy().view(np.uint8).reshape(self.num_worlds, cc.height, cc.width, 4)
         return np.ascontiguousarray(rgba[..., :3])
+
+
+def camera_depth_direction(task: TaskScene) -> np.ndarray:
+    """[3] the stage camera's viewing direction in the table plane (unit, z = 0), turned to the planner's
+    preferred side: an image places a part worst along it, so grasp.free_closing = "camera_depth" closes
+    along it."""
+    from wgps.grasp.planner import PREFERRED_CLOSING
+
+    view = -np.asarray(task.camera.camera_to_world, dtype=np.float64)[:3, 2]  # a USD camera looks along -z
+    flat = np.array([view[0], view[1], 0.0])
+    n = np.linalg.norm(flat)
+    if n < 0.1:  # within ~6 degrees of straight down: no depth direction in the plane to speak of
+        raise WgpsError(
+            f"{task.path}: camera {task.camera.prim_path} looks straight down, so it has no depth direction in the "
+            f"table plane; use --grasp.free_closing preferred"
+        )
+    flat /= n
+    return -flat if flat @ PREFERRED_CLOSING < 0 else flat
 
 
 def _check_resolution(task: TaskScene, cfg: WorldConfig) -> None:

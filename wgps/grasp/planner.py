@@ -73,18 +73,19 @@ def _horizontal(v: np.ndarray) -> np.ndarray | None:
     return h / n if n > 1e-6 else None
 
 
-def _closing_and_width(fit: PrimitiveFit, R: np.ndarray) -> tuple[np.ndarray, float, float]:
-    """Closing direction (horizontal, world), object width across it and the primitive's half height [m]."""
+def _closing_and_width(fit: PrimitiveFit, R: np.ndarray, free: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """Closing direction (horizontal, world), object width across it and the primitive's half height [m];
+    ``free``: the closing direction where the primitive leaves it free."""
     if fit.kind == "sphere":
         r = fit.size["radius"]
-        return PREFERRED_CLOSING.copy(), 2.0 * r, r
+        return free.copy(), 2.0 * r, r
     if fit.kind == "cylinder":
         r, h = fit.size["radius"], fit.size["height"]
         axis = R[:, 2]
         half_height = 0.5 * h * abs(axis[2]) + r * math.sqrt(max(0.0, 1.0 - axis[2] ** 2))
         across = _horizontal(np.cross(axis, [0.0, 0.0, 1.0]))
         if abs(axis[2]) > math.cos(math.radians(UPRIGHT_TILT_DEG)) or across is None:
-            return PREFERRED_CLOSING.copy(), 2.0 * r, half_height
+            return free.copy(), 2.0 * r, half_height
         return across, 2.0 * r, half_height
     extents = np.asarray(fit.size["extents"])
     up = int(np.argmax(np.abs(R[2, :])))
@@ -98,12 +99,21 @@ def _closing_and_width(fit: PrimitiveFit, R: np.ndarray) -> tuple[np.ndarray, fl
 
 
 def plan_grasp(
-    mesh: trimesh.Trimesh, object_pose: np.ndarray, table_top_z: float, gripper: GripperGeometry
+    mesh: trimesh.Trimesh,
+    object_pose: np.ndarray,
+    table_top_z: float,
+    gripper: GripperGeometry,
+    free_closing: np.ndarray | None = None,
 ) -> GraspPosture:
-    """Top-down grasp of ``mesh`` (object frame) placed at ``object_pose`` ([4, 4], world), on its best primitive."""
+    """Top-down grasp of ``mesh`` (object frame) placed at ``object_pose`` ([4, 4], world), on its best primitive.
+
+    ``free_closing``: horizontal unit closing direction [3] for a primitive that leaves it free (a sphere, an
+    upright cylinder); default :data:`PREFERRED_CLOSING`.
+    """
     fit = best_primitive(mesh)
     P = object_pose @ fit.pose
-    closing, width, half_height = _closing_and_width(fit, P[:3, :3])
+    free = PREFERRED_CLOSING if free_closing is None else np.asarray(free_closing, dtype=np.float64)
+    closing, width, half_height = _closing_and_width(fit, P[:3, :3], free)
     if width > gripper.max_opening - JAW_MARGIN:
         raise GraspError(
             f"object is too large for the gripper: its {fit.kind} is {width * 100:.1f} cm across the jaw, "

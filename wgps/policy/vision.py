@@ -319,6 +319,8 @@ def dataset_dir(cfg: WorldConfig) -> Path:
     dataset = (v.images, scene, ARM_SPREAD.tolist(), PLACE_SPREAD, v.objects, REACH_FRACTION, REACH_NOISE)
     if v.random_colours > 0:  # the datasets made before random colours keep their names
         dataset += (("random_colours", v.random_colours),)
+    if cfg.grasp.free_closing != "preferred":  # its labels' object points turn with the grasp
+        dataset += (("free_closing", cfg.grasp.free_closing),)
     return root / f"dataset_{_key(*dataset)}"
 
 
