@@ -83,6 +83,19 @@ def test_paired_trials_tool_pairs_trials_and_tests_the_discordant_ones(tmp_path)
     assert r.returncode != 0 and "even number" in r.stderr and "Traceback" not in r.stderr
 
 
+def test_pose_errors_have_the_offset_and_no_leaning_direction():
+    from wgps.evaluate.cli import _pose_errors
+
+    for n in (1, 7, 20):
+        e = _pose_errors(n, 0.03, np.random.default_rng(n))
+        np.testing.assert_allclose(np.linalg.norm(e, axis=1), 0.03)
+        np.testing.assert_array_equal(e[:, 2], 0.0)
+        if n > 2:  # evenly spaced directions sum to nothing
+            np.testing.assert_allclose(e.sum(axis=0), 0.0, atol=1e-12)
+    a, b = _pose_errors(20, 0.03, np.random.default_rng(0)), _pose_errors(20, 0.03, np.random.default_rng(1))
+    assert not np.allclose(a, b)  # the start angle and the order are drawn
+
+
 def test_paired_trials_tool_compares_a_column_trial_by_trial(tmp_path):
     """--column: per-trial numbers paired by trial. After = before + 1 cm on trials 0-3 and - 1 cm on
     trial 4 (an empty cell is left out): mean difference 0.6 cm, 4 larger, 1 smaller."""

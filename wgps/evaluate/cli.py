@@ -143,8 +143,11 @@ class _Cell:
 
 
 def _pose_errors(trials: int, offset: float, rng: np.random.Generator) -> np.ndarray:
-    """[trials, 3] position errors of length ``offset`` [m] in random directions on the table."""
-    angle = rng.uniform(0.0, 2 * np.pi, trials)
+    """[trials, 3] position errors of length ``offset`` [m] on the table, in directions evenly spaced from a
+    random start and shuffled over the trials. Independent directions leaned one way: seed 0's 20 at 3 cm
+    had a mean |x| of 2.5 cm against |y| 1.3 cm, and whether a grasp takes up an offset depends on its
+    direction (along the closing, or square to it; results/given_pose)."""
+    angle = rng.uniform(0.0, 2 * np.pi) + rng.permutation(trials) * (2 * np.pi / trials)
     return offset * np.stack([np.cos(angle), np.sin(angle), np.zeros(trials)], axis=1)
 
 
