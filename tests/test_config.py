@@ -134,6 +134,7 @@ def test_every_literal_choice_loads():
     assert {key for key, _ in literals} == {
         "sim.solver",
         "grasp.solver",
+        "grasp.free_closing",
         "dynamics.kind",
         "dynamics.analytic_mode",
         "cost.lqr_hessian",
