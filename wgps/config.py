@@ -165,7 +165,10 @@ class GraspConfig:
     """Closing direction of a grasp whose yaw is free (a sphere, an upright cylinder): "preferred" (world y,
     Baxter's right hand at its initial pose) or "camera_depth" (the stage camera's viewing direction in the
     table plane, where the image places a part worst). The closing fingers take up an offset along the
-    closing direction, about 3 cm, but one of 1.5-2 cm square to it drops the part (results/given_pose)."""
+    closing direction, about 3 cm, but one of 1.5-2 cm square to it drops the part (results/given_pose).
+    Measured on two seeds of the all-primitives set: the policies' error turned into the closing (cylinder
+    at 3 and 5 cm of pose error 75 against 59 of 80), but the six objects fell (186 against 219 of 240) and
+    the unseen test parts too (seed 0 112 against 128 of 140; seed 1 stopped above low parts, 37/140)."""
     descend: bool = True
     """Before closing, where the jaw ended above the grasping posture's height (by at most descend_max),
     level it (approach straight down) and lower it to that height, keeping the xy and yaw the episode ended
