@@ -105,21 +105,23 @@ def differences(before: dict, after: dict, keys: list) -> tuple[float, float, fl
 def print_differences(before: dict, after: dict, keys: list, objects: list, per_pair: list, column: str) -> None:
     """The tables of ``--column``: per object, pooled, and per pair."""
 
-    def row(label, ks):
-        b, c, m, h, up, down = differences(before, after, ks)
+    def row(label, ks, stats=None):
+        b, c, m, h, up, down = stats or differences(before, after, ks)
         return f"| {label} | {len(ks)} | {b:.2f} | {c:.2f} | {m:+.2f} [{m - h:+.2f}, {m + h:+.2f}] | {up} | {down} |"
+
+    pooled = differences(before, after, keys)
 
     head = "| {} | trials | before | after | after - before [95%] | larger | smaller |\n" + "|---" * 7 + "|"
     print(f"{column}, trial by trial\n")
     print(head.format("object"))
     for obj in objects:
         print(row(obj, [k for k in keys if k[1] == obj]))
-    print(row("**all**", keys))
+    print(row("**all**", keys, pooled))
     if len(per_pair) > 1:
         print("\n" + head.format("pair"))
         for before_file, after_file, ks in per_pair:
             print(row(f"{before_file} -> {after_file}", ks))
-    _, _, _, _, up, down = differences(before, after, keys)
+    up, down = pooled[4:]
     print(f"\nsign test over {up + down} pairs that differ: p = {sign_test(up, down):.3g}")
 
 

@@ -74,6 +74,11 @@ def _object_digest(obj: str) -> str:
     return file_digest(path) if path.is_file() else obj
 
 
+def image_control(variant: str) -> str:
+    """The image control a variant's name ends with (:data:`BLANKED`, :data:`GIVEN_POSE`), or "" for none."""
+    return next((c for c in (BLANKED, GIVEN_POSE) if variant.endswith(" " + c)), "")
+
+
 class ObjectTrials:
     """The cells of one object: their keys, what the cache already holds, and the jobs that measure the rest."""
 
@@ -86,7 +91,7 @@ class ObjectTrials:
     def cell_key(self, name: str, digest: str, offset: float | None, recoloured: bool = False) -> str:
         """The key of variant ``name`` (``digest`` says what it is) at pose error ``offset``, the object in
         its own colour or (``recoloured``) in the random colours of ``--random-colours``."""
-        image = next((c for c in (BLANKED, GIVEN_POSE) if name.endswith(c)), "as seen")
+        image = image_control(name) or "as seen"
         parts = (self.key, digest, image, offset) + (("random colours",) if recoloured else ())
         return _digest(*parts)
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wgps.evaluate.cache import BLANKED, GIVEN_POSE
+from wgps.evaluate.cache import BLANKED, GIVEN_POSE, image_control
 
 
 def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -118,7 +118,7 @@ def write_robustness(rows: list[dict], out: Path) -> str:
     styles = {"": "o-", GIVEN_POSE: "s--", BLANKED: "x:"}
 
     def family(variant: str) -> tuple[str, str]:
-        control = next((c for c in (GIVEN_POSE, BLANKED) if variant.endswith(" " + c)), "")
+        control = image_control(variant)
         return variant.removesuffix(" " + control) if control else variant, control
 
     colours = {f: f"C{i % 10}" for i, f in enumerate(dict.fromkeys(family(r["variant"])[0] for r in rows))}
