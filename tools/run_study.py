@@ -12,6 +12,8 @@
    given pose (``wgps.evaluate --controls``), and the planner, with the
    given object position wrong by 0-5 cm, on the cylinder and on the nut ->
    ``<out>/robustness/robustness.{md,csv,png}``.
+4. Unseen parts: every policy and the planner on the 14 generated test parts (``parts-test``),
+   ``--part-trials`` random placements each -> ``<out>/parts_test/``.
 Every measured cell is kept in ``cells.json`` (see ``wgps.evaluate``): a rerun after a kill, or
 after training more sets, measures only what is new. Writes ``<out>/README.md``: the commits
 the policies were trained at, the configs, the commands and the wall time; a hand-written
@@ -60,6 +62,7 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sets", default=",".join(SETS))
     p.add_argument("--trials", type=int, default=20)
+    p.add_argument("--part-trials", type=int, default=10, help="placements per generated test part (0: skip)")
     p.add_argument("--runs", type=Path, default=Path("runs/study"))
     p.add_argument("--out", type=Path, default=Path("results"))
     p.add_argument("--dynamics", default=DynamicsConfig().kind, choices=list(KINDS))
@@ -127,6 +130,22 @@ def main() -> int:
                 str(robust_out),
             ]
         )
+    parts_out = args.out / "parts_test"
+    if args.part_trials > 0:
+        run(
+            [
+                py,
+                "-m",
+                "wgps.evaluate",
+                *policies,
+                "--objects",
+                "parts-test",
+                "--trials",
+                str(args.part_trials),
+                "--out",
+                str(parts_out),
+            ]
+        )
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=False
     ).stdout.strip()
@@ -135,7 +154,8 @@ def main() -> int:
     lines = [
         "# Study results",
         "",
-        f"Made by `python tools/run_study.py --trials {args.trials} --dynamics {args.dynamics}` at commit `{commit}`;"
+        f"Made by `python tools/run_study.py --trials {args.trials} --part-trials {args.part_trials} "
+        f"--dynamics {args.dynamics}` at commit `{commit}`;"
         f" configs `configs/mdgps_<set>.toml` for the sets {', '.join(sets)}.",
         f"Wall time this invocation: training {seconds['training'] / 60:.0f} min (sets trained earlier "
         f"not counted), total {seconds['total'] / 60:.0f} min.",
@@ -157,6 +177,15 @@ def main() -> int:
     if robust:
         lines += ["## Robustness", "", f"Policies: {', '.join(robust)} and the planner.", ""]
         lines += [(robust_out / "robustness.md").read_text(), "![robustness](robustness/robustness.png)", ""]
+    if args.part_trials > 0:
+        lines += [
+            "## Unseen parts",
+            "",
+            f"The 14 generated test parts (`parts-test`), {args.part_trials} random placements each.",
+            "",
+            (parts_out / "success.md").read_text(),
+            "",
+        ]
     if (args.out / "DISCUSSION.md").is_file():
         lines += [
             "## Discussion",
