@@ -95,57 +95,30 @@ def main() -> int:
         )
     t_train = time.perf_counter() - t0
     policies = [arg for s in sets for arg in ("--policy", str(args.runs / s))]
-    run(
-        [
-            py,
-            "-m",
-            "wgps.evaluate",
-            *policies,
-            "--objects",
-            OBJECTS,
-            "--trials",
-            str(args.trials),
-            "--out",
-            str(args.out),
-        ]
-    )
+
+    def evaluate(*arguments: str) -> None:
+        run([py, "-m", "wgps.evaluate", *arguments])
+
+    evaluate(*policies, "--objects", OBJECTS, "--trials", str(args.trials), "--out", str(args.out))
     robust = [s for s in ("primitives", best_pair(args.out / "success.csv", sets)) if s in sets]
     robust_out = args.out / "robustness"
     if robust:
-        run(
-            [
-                py,
-                "-m",
-                "wgps.evaluate",
-                *(arg for s in robust for arg in ("--policy", str(args.runs / s))),
-                "--objects",
-                ROBUST_OBJECTS,
-                "--robust-objects",
-                ROBUST_OBJECTS,
-                "--trials",
-                str(args.trials),
-                "--pose-error",
-                POSE_ERRORS,
-                "--out",
-                str(robust_out),
-            ]
+        evaluate(
+            *(arg for s in robust for arg in ("--policy", str(args.runs / s))),
+            "--objects",
+            ROBUST_OBJECTS,
+            "--robust-objects",
+            ROBUST_OBJECTS,
+            "--trials",
+            str(args.trials),
+            "--pose-error",
+            POSE_ERRORS,
+            "--out",
+            str(robust_out),
         )
     parts_out = args.out / "parts_test"
     if args.part_trials > 0:
-        run(
-            [
-                py,
-                "-m",
-                "wgps.evaluate",
-                *policies,
-                "--objects",
-                "parts-test",
-                "--trials",
-                str(args.part_trials),
-                "--out",
-                str(parts_out),
-            ]
-        )
+        evaluate(*policies, "--objects", "parts-test", "--trials", str(args.part_trials), "--out", str(parts_out))
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=False
     ).stdout.strip()
