@@ -4,22 +4,41 @@ kernels (cached in ~/.cache/warp after the first run) and reads Baxter's meshes.
 Tests marked ``slow`` build worlds and run grasps or training runs; ``python -m pytest -m "not slow"``
 is the quick loop.
 
-No environment variable is set here: the only ones the code reads are ``WGPS_VERBOSE`` (keep Warp's
-messages in the command-line tools; the tests want them off, which is the default) and
-``WGPS_KILL_AT`` (the fault-injection hook of :func:`wgps.files.fault_point`, which the tests that
-use it pass to their own subprocesses). In-process, Warp is silenced directly below.
+No environment variable is set here: the only one the code reads is ``WGPS_KILL_AT`` (the
+fault-injection hook of :func:`wgps.files.fault_point`, which the tests that use it pass to their own
+subprocesses). The commands silence Warp unless given ``--verbose``; in-process, Warp is silenced
+directly below.
+
+The property tests (hypothesis) draw new examples on every run, except where ``CI`` is set (to any
+value): there the ``ci`` profile derandomises them (the same examples each run, so a CI failure is one a
+rerun repeats) and keeps no example database. A failure seen locally prints its ``@example`` to pin it.
 """
 
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
 import warp as wp
+from hypothesis import HealthCheck, settings
 
 wp.config.quiet = True
 wp.config.log_level = wp.LOG_WARNING
+
+# Hypothesis's own "ci" profile, spelled out: recent versions register and load it by themselves where CI is set
+# (to any value), older ones (pyproject allows >= 6.100) have none.
+settings.register_profile(
+    "ci",
+    derandomize=True,
+    database=None,
+    deadline=None,
+    print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+if "CI" in os.environ:
+    settings.load_profile("ci")
 
 
 def _number(v):

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 from conftest import linear_problem
 
-from wgps.algorithm import adjusted_step_mult, condition_info
+from wgps.algorithm import adjusted_step_mult
 from wgps.controller import LinearGaussianController
 from wgps.cost import CostConfig, GraspCost
 from wgps.dynamics.base import LinearDynamics
+from wgps.rollout import condition_info
 from wgps.samples import Samples
 from wgps.trajopt import TrajOptConfig, estimate_cost, update
 
@@ -143,27 +144,29 @@ def test_checkpoints_name_project_parts_relative_to_the_project():
         assert _portable(kept) == kept and _local(kept) == kept
 
 
-def test_pose_error_share_leaves_the_other_samples_exact():
-    """algorithm.pose_error_share = 0.5: about half of the samples observe an exact posture, the others
-    errors from the disc and the yaw range; a share of 1 draws the errors of the runs made before it."""
+def test_pose_errors_are_drawn_in_the_disc_and_the_yaw_range():
+    """algorithm.pose_error_radius / pose_error_yaw: every training sample's posture error lies in the disc and
+    the yaw range, from the run's pose stream alone (three draws of n each: radius, angle, yaw); off, none is
+    drawn."""
     from types import SimpleNamespace
 
     from wgps.algorithm import Algorithm
     from wgps.config import AlgorithmConfig, WorldConfig
 
-    def draw(share):
-        a = AlgorithmConfig(pose_error_radius=0.03, pose_error_yaw=0.5, pose_error_share=share)
-        owner = SimpleNamespace(cfg=WorldConfig(algorithm=a), needs_images=True, pose_rng=np.random.default_rng(0))
-        return Algorithm.pose_errors(owner, 4000)
+    def draw(radius, yaw, needs_images=True):
+        a = AlgorithmConfig(pose_error_radius=radius, pose_error_yaw=yaw)
+        rng = np.random.default_rng(0)
+        owner = SimpleNamespace(cfg=WorldConfig(algorithm=a), needs_images=needs_images, pose_rng=rng)
+        return Algorithm.pose_errors(owner, 4000), rng
 
-    xy, yaw = draw(0.5)
-    exact = (np.linalg.norm(xy, axis=1) == 0) & (yaw == 0)
-    assert 0.45 < exact.mean() < 0.55
-    assert np.linalg.norm(xy[~exact], axis=1).max() <= 0.03 and np.abs(yaw[~exact]).max() <= 0.5
-    xy_all, yaw_all = draw(1.0)
-    assert np.array_equal(xy[~exact], xy_all[~exact]) and np.array_equal(yaw[~exact], yaw_all[~exact])
-    assert (np.linalg.norm(xy_all, axis=1) > 0).all()
-    assert draw(0.0) == (None, None)
+    (xy, yaw), rng = draw(0.03, 0.5)
+    assert xy.shape == (4000, 3) and (xy[:, 2] == 0).all()
+    assert np.linalg.norm(xy, axis=1).max() <= 0.03 and np.abs(yaw).max() <= 0.5
+    assert (np.linalg.norm(xy, axis=1) > 0).all()
+    again = np.random.default_rng(0)
+    again.uniform(size=3 * 4000)
+    assert rng.uniform() == again.uniform()  # the stream moved by exactly the three draws
+    assert draw(0.0, 0.0)[0] == (None, None) and draw(0.03, 0.5, needs_images=False)[0] == (None, None)
 
 
 def test_random_colours_reach_the_training_jobs_alone(monkeypatch):

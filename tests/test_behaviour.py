@@ -48,10 +48,6 @@ SHORT = [
     "2",
     "--grasp.hold_steps",
     "1",
-    # the records predate the descent (grasp.descend), which changes the grasp outcomes and so the step
-    # multiplier; test_grasp holds the descent to its own test
-    "--grasp.descend",
-    "false",
 ]
 RUNS = {
     "trajopt_analytic": ["--config", "configs/trajopt_cylinder.toml", "--algorithm.iterations", "2", *SHORT],
@@ -75,9 +71,6 @@ RUNS = {
         "2",
         "--algorithm.frozen_conv_iterations",
         "1",
-        # the objects in their own colours, as when it was recorded (random colours: test_train's resume test)
-        "--algorithm.random_colours",
-        "0",
         *SHORT,
         "--algorithm.samples_per_condition",
         "2",
@@ -134,7 +127,8 @@ def run_and_summarise(name: str, tmp: Path) -> dict:
     if name.startswith("mdgps"):
         args += ["--vision.dir", str(tmp / "vision")]
     env = os.environ | {"OMP_NUM_THREADS": str(TORCH_THREADS)}
-    r = subprocess.run([sys.executable, "-m", "wgps.train", *args], cwd=ROOT, env=env, capture_output=True, text=True)
+    cmd = [sys.executable, "-m", "wgps", "train", *args]
+    r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-3000:]
     with open(out / "metrics.csv") as f:
         rows = [_behaviour_only(row) for row in csv.DictReader(f)]

@@ -3,12 +3,18 @@ from __future__ import annotations
 import ast
 import dataclasses
 import json
+import re
+import subprocess
+import sys
+import tomllib
 import typing
 from pathlib import Path
 
 import pytest
 
 from wgps.config import (
+    ANY_VALUE,
+    PROJECT_ROOT,
     RETIRED_KEYS,
     ConfigError,
     Range,
@@ -134,7 +140,6 @@ def test_every_literal_choice_loads():
     assert {key for key, _ in literals} == {
         "sim.solver",
         "grasp.solver",
-        "grasp.free_closing",
         "dynamics.kind",
         "dynamics.analytic_mode",
         "cost.lqr_hessian",
@@ -167,29 +172,127 @@ def test_config_help_covers_every_field():
             assert any(line.startswith(f"[{f.name}] ") and len(line) > len(f.name) + 3 for line in lines), f.name
     assert '  --dynamics.kind {analytic,fitted,analytic+fitted} (default: "analytic")' in lines
     assert "  --scene.conditions list[list[float]] (default: [[0.0, 0.0, 0.0]])" in lines
-    assert "[cost] Weights of the study's cost (PAPER.md, section Cost)." in lines
+    assert "[cost] Weights of the study's cost (the paper's cost: eef points, torques, grasp)." in lines
     assert any("mechanical_part) or a mesh/USD file path" in line for line in lines)  # a two-line docstring, joined
 
 
-def test_snapshot_drops_retired_keys_but_config_files_reject_them(tmp_path):
+#: Each retired key with a value other than its old default (as a TOML value).
+RETIRED_OTHER = {
+    "algorithm.eval_rollouts": "3",
+    "grasp.free_closing": '"camera_depth"',
+    "algorithm.pose_error_share": "0.5",
+    "policy.conv_lr_scale": "0.1",
+    "policy.linear_skip": "true",
+    "policy.vision_points": "true",
+    "policy.vision_points_anchor": "0.1",
+    "policy.vision_points_train_head": "true",
+    "policy.feature_dropout": "0.25",
+    "policy.average_iterations": "2",
+    "policy.replay_iterations": "4",
+    "vision.random_colours": "1.0",
+}
+
+
+def _retired_line(key: str) -> str:
+    """The one line a config file or an override naming retired ``key`` gets."""
+    r = RETIRED_KEYS[key]
+    where = f"; measured in {r.measured}" if r.measured else ""
+    return (
+        f"config key {key!r} was removed on {r.removed}: {r.reason}{where} (delete it from the config file or "
+        "the command line)"
+    )
+
+
+def test_retired_keys_are_dated_explained_and_no_field_again():
+    assert set(RETIRED_OTHER) == set(RETIRED_KEYS)
+    for key, r in RETIRED_KEYS.items():
+        assert re.fullmatch(r"\d{4}-\d{2}-\d{2}", r.removed), key
+        assert r.reason and "\n" not in r.reason, key
+        for folder in re.findall(r"results/\S+/", r.measured or ""):
+            assert (PROJECT_ROOT / folder).is_dir(), (key, folder)
+    assert RETIRED_KEYS["algorithm.eval_rollouts"].measured is None  # it never did anything
+    # A retired key that were a field again would be dropped from every snapshot.
+    assert not RETIRED_KEYS.keys() & set(dict(_leaves(WorldConfig)))
+
+
+@pytest.mark.parametrize("key", list(RETIRED_KEYS))
+def test_a_retired_key_in_a_config_file_or_an_override_is_one_line(key, tmp_path, capsys):
+    """A config file naming a retired key at another value than its old default, or an override naming it
+    at any value, gets exactly one line naming the key, that it was removed, why and where the measurement
+    is. In a file at its old default (a run's config.toml snapshot) it is ignored with one line."""
+    section, name = key.split(".")
+    p = tmp_path / "old.toml"
+    p.write_text(f"[{section}]\n{name} = {json.dumps(_retired_default(key))}\n")
+    assert load_config(WorldConfig, p) == load_config(WorldConfig)
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"{p}: ignored removed config keys at their old defaults: {key} (docs/removed.md)"
+    ]
+    if RETIRED_KEYS[key].default is not ANY_VALUE:
+        p.write_text(f"[{section}]\n{name} = {RETIRED_OTHER[key]}\n")
+        with pytest.raises(ConfigError) as exc:
+            load_config(WorldConfig, p)
+        assert str(exc.value) == _retired_line(key)
+    for value in (RETIRED_OTHER[key], json.dumps(_retired_default(key))):
+        with pytest.raises(ConfigError) as exc:
+            load_config(WorldConfig, None, split_cli_overrides([f"--{key}", value.strip('"')])[1])
+        assert str(exc.value) == _retired_line(key)
+    with pytest.raises(ConfigError) as exc:
+        from_dict(WorldConfig, {section: {name: 3}})
+    assert str(exc.value) == _retired_line(key)
+
+
+def _retired_default(key: str):
+    default = RETIRED_KEYS[key].default
+    return 5 if default is ANY_VALUE else default  # eval_rollouts had 5
+
+
+def test_a_snapshot_with_retired_keys_at_their_defaults_loads():
+    """An old run's snapshot (config.json, a policy.pt's config) holds every key of its day: the retired ones
+    at their old defaults are dropped silently, and the snapshot itself is left as it is."""
     old = to_dict(WorldConfig())
-    old["algorithm"]["eval_rollouts"] = 5
+    for key in RETIRED_KEYS:
+        section, name = key.split(".")
+        old[section][name] = _retired_default(key)
+    old["algorithm"]["eval_rollouts"] = 3  # never read: any value of it loads
+    old["policy"]["average_iterations"] = 1.0  # as a float: the same number
     assert from_snapshot(WorldConfig, old) == WorldConfig()
-    assert old["algorithm"]["eval_rollouts"] == 5
-    old["algorithm"]["eval_rollout"] = 5
+    assert old["policy"]["linear_skip"] is False and old["algorithm"]["eval_rollouts"] == 3
+    old["algorithm"]["eval_rollout"] = 5  # a misspelt key is no retired one
     with pytest.raises(ConfigError, match="eval_rollout'"):
         from_snapshot(WorldConfig, old)
-    retired = r"unknown config key algorithm\.'eval_rollouts' \(retired"
-    with pytest.raises(ConfigError, match=retired):
-        load_config(WorldConfig, None, split_cli_overrides(["--algorithm.eval_rollouts", "3"])[1])
-    p = tmp_path / "old.toml"
-    p.write_text("[algorithm]\neval_rollouts = 3\n")
-    with pytest.raises(ConfigError, match=retired):
-        load_config(WorldConfig, p)
-    with pytest.raises(ConfigError, match=retired):
-        from_dict(WorldConfig, {"algorithm": {"eval_rollouts": 3}})
-    # A retired key that were a field again would be dropped from every snapshot.
-    assert not RETIRED_KEYS & set(dict(_leaves(WorldConfig)))
+
+
+@pytest.mark.parametrize("key", [k for k in RETIRED_KEYS if k != "algorithm.eval_rollouts"])
+def test_a_snapshot_with_a_retired_key_at_another_value_is_one_line(key):
+    """A run made with a retired option did what this code cannot: one line naming where it came from, the
+    key, its value, when and why it was removed and where the measurement is."""
+    section, name = key.split(".")
+    old = to_dict(WorldConfig())
+    old[section][name] = tomllib.loads(f"v = {RETIRED_OTHER[key]}")["v"]
+    with pytest.raises(ConfigError) as exc:
+        from_snapshot(WorldConfig, old, "policy runs/x/policy.pt")
+    r = RETIRED_KEYS[key]
+    line = str(exc.value)
+    assert "\n" not in line
+    assert line.startswith("policy runs/x/policy.pt was trained with a removed option, which this version cannot run: ")
+    value = json.dumps(old[section][name])
+    assert f"{key} = {value} (removed on {r.removed}: {r.reason}; measured in {r.measured})" in line
+    # True is no 1 (and 1 no True): average_iterations = true is another value
+    if key == "policy.average_iterations":
+        old[section][name] = True
+        with pytest.raises(ConfigError, match="average_iterations = true"):
+            from_snapshot(WorldConfig, old)
+
+
+def test_a_snapshot_with_several_retired_options_names_them_all_in_one_line():
+    old = to_dict(WorldConfig())
+    old["policy"]["vision_points"] = True
+    old["vision"]["random_colours"] = 1.0
+    with pytest.raises(ConfigError) as exc:
+        from_snapshot(WorldConfig, old)
+    line = str(exc.value)
+    assert "\n" not in line and line.startswith("the config snapshot was trained with removed options")
+    assert "policy.vision_points = true (" in line and "vision.random_colours = 1.0 (" in line
 
 
 def test_snapshot_without_a_newer_key_keeps_the_behaviour_it_was_made_with():
@@ -202,16 +305,47 @@ def test_snapshot_without_a_newer_key_keeps_the_behaviour_it_was_made_with():
     assert "mask_unseen" not in old["vision"]  # the snapshot itself is left as it is
 
 
+def _imported_modules(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text())
+    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    return imported | {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+
+
 def test_config_imports_only_errors_from_wgps():
     import wgps.config
     import wgps.cost
     import wgps.trajopt
 
-    tree = ast.parse(Path(wgps.config.__file__).read_text())
-    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
-    imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
-    assert {m for m in imported if m.split(".")[0] == "wgps"} == {"wgps.errors"}
+    package = Path(wgps.config.__file__).parent
+    files = sorted(package.glob("*.py"))
+    assert {f.name for f in files} == {"__init__.py", "schema.py", "retired.py", "load.py", "reference.py"}
+    for path in files:
+        wgps_imports = {m for m in _imported_modules(path) if m.split(".")[0] == "wgps"}
+        assert wgps_imports - {"wgps.errors"} <= {f"wgps.config.{f.stem}" for f in files}, path.name
+    # The schema reads no files: no TOML parser, and nothing of the loader's.
+    assert _imported_modules(package / "schema.py") & {"tomllib", "tomli", "wgps.config.load"} == set()
     assert wgps.cost.CostConfig is wgps.config.CostConfig and wgps.trajopt.TrajOptConfig is wgps.config.TrajOptConfig
+
+
+def test_importing_the_schema_loads_no_toml_parser_nor_warp_nor_torch():
+    code = (
+        "import sys, wgps.config.schema; "
+        "print(sorted(m for m in ('tomllib', 'tomli', 'warp', 'torch', 'wgps.config.load') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=PROJECT_ROOT)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def test_every_exported_name_resolves():
+    import wgps.config
+
+    assert sorted(wgps.config.__all__) == sorted(set(wgps.config.__all__))
+    for name in wgps.config.__all__:
+        assert getattr(wgps.config, name) is not None, name
+    assert wgps.config.load_config.__module__ == "wgps.config.load"
+    assert set(wgps.config.__all__) <= set(dir(wgps.config))
+    with pytest.raises(AttributeError, match="no attribute 'nosuch'"):
+        wgps.config.nosuch  # noqa: B018
 
 
 # -- ranges and finiteness -----------------------------------------------------------------------
@@ -291,13 +425,6 @@ def test_cross_field_rules():
     with pytest.raises(ConfigError, match="at least 31 px"):
         load_config(WorldConfig, None, ["algorithm.mode=mdgps", "camera.width=30", "camera.height=30"])
     load_config(WorldConfig, None, ["algorithm.mode=mdgps", "camera.width=31", "camera.height=31"])
-    with pytest.raises(ConfigError, match=r"'policy\.vision_points_anchor' = 0\.1 needs policy\.vision_points = true"):
-        load_config(WorldConfig, None, ["policy.vision_points_anchor=0.1"])
-    load_config(WorldConfig, None, ["policy.vision_points_anchor=0.1", "policy.vision_points=true"])
-    with pytest.raises(
-        ConfigError, match=r"'policy\.vision_points_train_head' = True needs policy\.vision_points_anchor"
-    ):
-        load_config(WorldConfig, None, ["policy.vision_points_train_head=true", "policy.vision_points=true"])
 
 
 def test_validate_checks_a_config_built_in_code():
@@ -469,3 +596,62 @@ def test_mujoco_contact_time_constant_must_span_two_substeps():
     )
     # the featherstone routine does not read it
     load_config(WorldConfig, None, ["grasp.mujoco_timeconst=0.005", "grasp.solver=featherstone"])
+
+
+def test_a_control_rate_alone_is_named_by_the_rule_it_breaks():
+    """``--sim.control_hz`` alone can break the MuJoCo rule (its substep is 1 / (control_hz x mujoco_substeps)):
+    the message names sim.control_hz, the key the user gave, not only the grasp keys. A subnormal rate passes
+    "> 0" but its control step 1 / control_hz is inf: that is named as control_hz's own problem (the fuzz test
+    once drew 2.2250738585e-313 and got a message naming only the grasp keys)."""
+    with pytest.raises(ConfigError) as exc:
+        load_config(WorldConfig, None, ["sim.control_hz=10"])
+    assert str(exc.value) == (
+        "config keys 'grasp.mujoco_timeconst' = 0.01 and 'grasp.mujoco_substeps' = 8: the contact time constant "
+        "must be at least two substeps (0.0250 s) of the control step of 'sim.control_hz' = 10.0 (set them in the "
+        "config file or with --grasp.mujoco_timeconst VALUE / --grasp.mujoco_substeps VALUE / --sim.control_hz VALUE)"
+    )
+    for solver in ("mujoco", "featherstone"):
+        with pytest.raises(ConfigError) as exc:
+            load_config(WorldConfig, None, ["sim.control_hz=2.2250738585e-313", f"grasp.solver={solver}"])
+        assert str(exc.value) == (
+            "config key 'sim.control_hz' = 2.2250738585e-313: must be a number > 0 whose control step "
+            "1 / control_hz is finite (set it in the config file or with --sim.control_hz VALUE)"
+        )
+    with pytest.raises(
+        ConfigError, match=r"at least two substeps \(2\.5e\+11 s\) of the control step of 'sim\.control_hz' = 1e-12"
+    ):
+        load_config(WorldConfig, None, ["sim.control_hz=1e-12"])  # a huge step, in a few digits
+    assert WorldConfig().sim.control_dt == 1 / 40 and "control_dt" not in to_dict(WorldConfig())["sim"]
+
+
+# -- generated pages -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("page", "generate", "command"),
+    [("config.md", "config_markdown", "CONFIG_MD_COMMAND"), ("removed.md", "retired_markdown", "REMOVED_MD_COMMAND")],
+)
+def test_generated_docs_pages_are_current(page, generate, command):
+    from wgps.config import reference
+
+    path = PROJECT_ROOT / "docs" / page
+    expected = getattr(reference, generate)()
+    assert path.is_file() and path.read_text() == expected, (
+        f"docs/{page} is stale: regenerate it with {getattr(reference, command)}"
+    )
+
+
+def test_config_markdown_has_a_row_per_key_and_removed_md_a_row_per_retired_key():
+    from wgps.config import config_markdown, retired_markdown
+
+    rows = [line.split("`")[1] for line in config_markdown().splitlines() if line.startswith("| `")]
+    assert rows == [key for key, _ in _leaves(WorldConfig)]  # top-level keys first, then each section's
+    assert "| `sim.substeps` | int >= 1 | `16` | Physics substeps per control step during the episode. |" in (
+        config_markdown().splitlines()
+    )
+    removed = [line.split("`")[1] for line in retired_markdown().splitlines() if line.startswith("| `")]
+    assert removed == list(RETIRED_KEYS)
+    assert (
+        "| `policy.linear_skip` | 2026-12-24 | a linear map from the observed state to the torques beside the FC "
+        "layers showed no gain | [results/vision_mask/linear_skip/](../results/vision_mask/linear_skip/) | `false` |"
+    ) in retired_markdown().splitlines()

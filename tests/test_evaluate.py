@@ -1,4 +1,4 @@
-"""Evaluation: trials judge grasps, the cell cache and its keys, and python -m wgps.evaluate on a tiny setup
+"""Evaluation: trials judge grasps, the cell cache and its keys, and wgps evaluate on a tiny setup
 (the success table, robustness files, clear errors)."""
 
 from __future__ import annotations
@@ -18,14 +18,15 @@ from wgps.controller import Controller
 from wgps.evaluate.cache import BLANKED, GIVEN_POSE, CellCache, ObjectTrials
 from wgps.evaluate.reports import wilson
 
+WGPS = [sys.executable, "-m", "wgps"]
 TINY = ["--sim.horizon", "8", "--grasp.close_steps", "2", "--grasp.return_steps", "2", "--grasp.hold_steps", "1"]
 
 
 def evaluate(*args):
-    """``python -m wgps.evaluate`` with ``args`` (one worker, in-process, unless ``args`` say)."""
+    """``wgps evaluate`` with ``args`` (one worker, in-process, unless ``args`` say)."""
     workers = [] if "--workers" in args else ["--workers", "1"]
     return subprocess.run(
-        [sys.executable, "-m", "wgps.evaluate", *workers, *args], cwd=PROJECT_ROOT, capture_output=True, text=True
+        [sys.executable, "-m", "wgps", "evaluate", *workers, *args], cwd=PROJECT_ROOT, capture_output=True, text=True
     )
 
 
@@ -36,7 +37,7 @@ def test_wilson_interval():
 
 
 def test_paired_trials_tool_pairs_trials_and_tests_the_discordant_ones(tmp_path):
-    """tools/paired_trials.py pairs two evaluations by (object, trial) at one pose error and gives the
+    """wgps paired pairs two evaluations by (object, trial) at one pose error and gives the
     exact sign test: 10 gained and 0 lost is p = 2 / 2**10."""
     header = "variant,object,pose_error_m,trial,success\n"
     before = header + "".join(f"a,cyl,,{i},{i >= 10}\n" for i in range(20)) + "a,cyl,0.03,0,False\n"
@@ -44,7 +45,7 @@ def test_paired_trials_tool_pairs_trials_and_tests_the_discordant_ones(tmp_path)
     (tmp_path / "before.csv").write_text(before)
     (tmp_path / "after.csv").write_text(after)
     r = subprocess.run(
-        [sys.executable, "tools/paired_trials.py", str(tmp_path / "before.csv"), str(tmp_path / "after.csv")],
+        [*WGPS, "paired", str(tmp_path / "before.csv"), str(tmp_path / "after.csv")],
         cwd=PROJECT_ROOT,
         capture_output=True,
         text=True,
@@ -53,7 +54,7 @@ def test_paired_trials_tool_pairs_trials_and_tests_the_discordant_ones(tmp_path)
     assert "| cyl | 10/20 | 20/20 | 10 | 0 |" in r.stdout
     assert "over 10 discordant pairs: p = 0.00195" in r.stdout
     r = subprocess.run(
-        [sys.executable, "tools/paired_trials.py", str(tmp_path / "before.csv"), str(tmp_path / "nowhere.csv")],
+        [*WGPS, "paired", str(tmp_path / "before.csv"), str(tmp_path / "nowhere.csv")],
         cwd=PROJECT_ROOT,
         capture_output=True,
         text=True,
@@ -65,7 +66,7 @@ def test_paired_trials_tool_pairs_trials_and_tests_the_discordant_ones(tmp_path)
     (tmp_path / "seeds.csv").write_text(seeds)
     b, a = tmp_path / "seeds.csv", tmp_path / "after.csv"
     r = subprocess.run(
-        [sys.executable, "tools/paired_trials.py", f"{b}#s0", str(a), f"{b}#s1", str(a)],
+        [*WGPS, "paired", f"{b}#s0", str(a), f"{b}#s1", str(a)],
         cwd=PROJECT_ROOT,
         capture_output=True,
         text=True,
@@ -75,7 +76,7 @@ def test_paired_trials_tool_pairs_trials_and_tests_the_discordant_ones(tmp_path)
     assert f"| {b}#s1 -> {a} | 0/20 | 20/20 | 20 | 0 |" in r.stdout
     assert "over 30 discordant pairs" in r.stdout
     r = subprocess.run(
-        [sys.executable, "tools/paired_trials.py", str(b), str(a), str(b)],
+        [*WGPS, "paired", str(b), str(a), str(b)],
         cwd=PROJECT_ROOT,
         capture_output=True,
         text=True,
@@ -84,15 +85,15 @@ def test_paired_trials_tool_pairs_trials_and_tests_the_discordant_ones(tmp_path)
 
 
 def test_pose_errors_have_the_offset_and_no_leaning_direction():
-    from wgps.evaluate.cli import _pose_errors
+    from wgps.evaluate.options import pose_errors
 
     for n in (1, 7, 20):
-        e = _pose_errors(n, 0.03, np.random.default_rng(n))
+        e = pose_errors(n, 0.03, np.random.default_rng(n))
         np.testing.assert_allclose(np.linalg.norm(e, axis=1), 0.03)
         np.testing.assert_array_equal(e[:, 2], 0.0)
         if n > 2:  # evenly spaced directions sum to nothing
             np.testing.assert_allclose(e.sum(axis=0), 0.0, atol=1e-12)
-    a, b = _pose_errors(20, 0.03, np.random.default_rng(0)), _pose_errors(20, 0.03, np.random.default_rng(1))
+    a, b = pose_errors(20, 0.03, np.random.default_rng(0)), pose_errors(20, 0.03, np.random.default_rng(1))
     assert not np.allclose(a, b)  # the start angle and the order are drawn
 
 
@@ -103,7 +104,7 @@ def test_paired_trials_tool_compares_a_column_trial_by_trial(tmp_path):
     rows = "".join(f"a,cyl,0.03,{i},False,{i}\n" for i in range(5)) + "a,cyl,0.03,5,False,\n"
     rows += "".join(f"b,cyl,0.03,{i},True,{i + (1 if i < 4 else -1)}\n" for i in range(6))
     (tmp_path / "t.csv").write_text(header + rows)
-    run = [sys.executable, "tools/paired_trials.py", f"{tmp_path / 't.csv'}#a", f"{tmp_path / 't.csv'}#b"]
+    run = [*WGPS, "paired", f"{tmp_path / 't.csv'}#a", f"{tmp_path / 't.csv'}#b"]
     r = subprocess.run(
         [*run, "--pose-error", "0.03", "--column", "reach_xy_cm"], cwd=PROJECT_ROOT, capture_output=True, text=True
     )
@@ -261,7 +262,7 @@ def test_a_job_draws_its_objects_in_its_colours_and_the_next_in_their_own():
 
 def test_trials_judge_a_reached_grasp_a_success_and_a_missed_one_a_failure():
     from wgps.evaluate.baselines import OpenLoopPlanner
-    from wgps.evaluate.trials import run_trials
+    from wgps.rollout import run_trials
     from wgps.trajopt import TrajOptConfig, init_controller
 
     T = 40
@@ -410,18 +411,19 @@ def test_cells_on_two_ray_workers_are_the_cells_of_one(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     r = evaluate(*args, "--out", str(two), "--workers", "2")
     assert r.returncode == 0, r.stderr[-3000:]
+    assert "pid=" not in r.stdout + r.stderr  # without --verbose, Ray keeps the actors' output in its logs
     for name in ("trials.csv", "success.csv", "robustness.csv"):
         assert (one / name).read_text() == (two / name).read_text(), name
 
 
 @pytest.mark.slow
 def test_reach_profile_tool_fits_the_final_height(tmp_path):
-    """tools/reach_profile.py runs the committed policy on two objects of different grasp heights and
+    """wgps reach-profile runs the committed policy on two objects of different grasp heights and
     writes one row per object and the fitted line."""
     import csv
 
     r = subprocess.run(
-        [sys.executable, "tools/reach_profile.py", "--policy", "results/policies/primitives.pt"]
+        [*WGPS, "reach-profile", "--policy", "results/policies/primitives.pt"]
         + ["--objects", "nut,cylinder", "--trials", "1", "--out", str(tmp_path)],
         cwd=PROJECT_ROOT,
         capture_output=True,
@@ -438,7 +440,7 @@ def test_reach_profile_tool_fits_the_final_height(tmp_path):
 
 def test_policies_are_named_by_their_run_and_never_share_a_name(tmp_path):
     """Two runs' policy.pt files are two table rows (their folders' names), not one name twice."""
-    from wgps.evaluate.cli import policy_labels
+    from wgps.evaluate.options import policy_labels
     from wgps.recording import recording_path
 
     (tmp_path / "run").mkdir()
@@ -452,4 +454,4 @@ def test_policies_are_named_by_their_run_and_never_share_a_name(tmp_path):
     assert policy_labels([Path("policy.pt")]) == ["policy"]
     # their recordings too: a dot in a policy's name is not a file suffix
     assert recording_path(tmp_path, "br0.1_s0", "cylinder") != recording_path(tmp_path, "br0.2_s0", "cylinder")
-    assert recording_path(tmp_path, "run", "x/crate.stl") == tmp_path / "run_crate.usda"
+    assert recording_path(tmp_path, "run", "x/crate.stl") == tmp_path / "run_crate.usdc"

@@ -1,6 +1,6 @@
 """Fuzzing the config loader: whatever a dict, an override or a config file holds, the result is either a valid
 config (every number finite and within its field's declared range) or one :class:`WgpsError` line naming a key;
-never another exception. The command-line runs check that such errors end ``wgps.train`` before it builds anything.
+never another exception. The command-line runs check that such errors end ``wgps train`` before it builds anything.
 """
 
 from __future__ import annotations
@@ -17,13 +17,14 @@ import time
 import typing
 
 import pytest
-from hypothesis import HealthCheck, event, given, settings
+from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 
 from wgps.config import PROJECT_ROOT, Range, WorldConfig, from_dict, load_config, split_cli_overrides
 from wgps.errors import WgpsError
 
-#: No example database: it would be written into the repository (``.hypothesis/``).
+#: No example database: it would be written into the repository (``.hypothesis/``). Under ``CI`` the
+#: ``ci`` profile of conftest.py also derandomises the draws; these settings keep that (unset fields inherit).
 FUZZ = settings(max_examples=300, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 
 
@@ -237,6 +238,8 @@ def _paths(data, prefix=""):
 
 @FUZZ
 @given(CONFIGS)
+@example({"sim": {"control_hz": 2.2250738585e-313}})  # a subnormal rate: 1 / control_hz is inf
+@example({"sim": {"control_hz": 1.0}})  # too slow for the grasp keys' rule, which must name it too
 def test_generated_configs_are_valid_or_one_line_naming_a_key(data):
     try:
         cfg = from_dict(WorldConfig, data).validate()
@@ -308,6 +311,8 @@ def _argv_names(argv):
 
 @FUZZ
 @given(ARGVS)
+@example(["--sim.control_hz", "2.2250738585e-313"])  # once drawn: the message named only grasp.mujoco_*
+@example(["--sim.control_hz", "1"])
 def test_generated_overrides_are_valid_or_one_line_naming_a_key(argv):
     try:
         rest, overrides = split_cli_overrides(argv)
@@ -342,9 +347,9 @@ BAD_FILES = {
 
 @pytest.fixture(scope="module")
 def bad_runs(tmp_path_factory):
-    """Every case of :data:`BAD_FILES` through ``python -m wgps.train``, all at once (each is mostly imports)."""
+    """Every case of :data:`BAD_FILES` through ``wgps train``, all at once (each is mostly imports)."""
     root = tmp_path_factory.mktemp("bad_configs")
-    env = {k: v for k, v in os.environ.items() if k != "WGPS_VERBOSE"}  # Warp's load messages would add lines
+    env = dict(os.environ)
     t0, cpu_before = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     started = {}
     for name, (files, _) in BAD_FILES.items():
@@ -353,7 +358,7 @@ def bad_runs(tmp_path_factory):
         for fname, text in files.items():
             (cfg / fname).write_text(text)
         out = root / name / "run"
-        cmd = [sys.executable, "-m", "wgps.train", "--out", str(out), "--config", str(cfg / "bad.toml")]
+        cmd = [sys.executable, "-m", "wgps", "train", "--out", str(out), "--config", str(cfg / "bad.toml")]
         proc = subprocess.Popen(
             cmd, cwd=PROJECT_ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
         )

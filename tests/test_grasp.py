@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import trimesh
 from conftest import make_world
 
-from wgps.grasp.planner import GraspError, plan_grasp
+from wgps.grasp.mujoco_routine import MujocoGraspRoutine
+from wgps.grasp.planner import MIN_PINCH, PREFERRED_CLOSING, TIP_CLEARANCE, GraspError, plan_grasp
+from wgps.grasp.primitives import fit_primitives
 from wgps.grasp.scripted import scripted_grasp
+from wgps.ik import solve_tool_ik
 from wgps.scene.robot import GripperGeometry
 
 OBJECTS = ["cylinder", "cube", "sphere", "duck", "nut", "mechanical_part"]
@@ -40,8 +44,6 @@ def test_descent_levels_and_lowers_the_jaw_onto_a_flat_part():
     policy's episode ends: the routine closing where the jaw is misses it; grasp.descend holds it. From
     5 cm above (more than grasp.descend_max) the episode did not reach the part and the descent is not made:
     the routine runs as without it."""
-    from wgps.ik import solve_tool_ik
-
     washer = "scenes/parts/test/test_washer_0.usda"
     outcomes = {}
     for descend, height in ((False, 0.012), (True, 0.012), (True, 0.05), (False, 0.05)):
@@ -69,8 +71,6 @@ def test_descent_levels_and_lowers_the_jaw_onto_a_flat_part():
 
 def test_mujoco_routine_maps_the_newton_state():
     """Newton -> MuJoCo puts every body where Newton has it; MuJoCo -> Newton gives the state back."""
-    from wgps.grasp.mujoco_routine import MujocoGraspRoutine
-
     world = make_world(2, "scene.object=duck")
     rng = np.random.default_rng(0)
     for _ in range(5):
@@ -90,8 +90,6 @@ def test_mujoco_routine_maps_the_newton_state():
 
 
 def test_box_grasp_closes_across_faces():
-    import trimesh
-
     box = trimesh.creation.box(extents=(0.04, 0.06, 0.05))
     box.apply_translation([0, 0, 0.025])
     pose = np.eye(4)
@@ -104,45 +102,22 @@ def test_box_grasp_closes_across_faces():
     assert g.tool_pose[:3, 2] @ np.array([0, 0, -1.0]) == pytest.approx(1.0)
 
 
-def test_free_closing_turns_only_grasps_whose_yaw_is_free():
-    """A sphere and an upright cylinder close along free_closing; a box keeps its narrow side."""
-    import trimesh
-
-    along_x = np.array([1.0, 0.0, 0.0])
+def test_grasps_whose_yaw_is_free_close_along_the_preferred_direction():
+    """A sphere and an upright cylinder close along PREFERRED_CLOSING, the jaw right-handed."""
     for mesh in (trimesh.creation.icosphere(radius=0.025), trimesh.creation.cylinder(radius=0.02, height=0.06)):
         mesh.apply_translation([0, 0, -mesh.bounds[0, 2]])
-        assert abs(plan_grasp(mesh, np.eye(4), 0.0, GripperGeometry()).tool_pose[:3, 1] @ along_x) < 1e-6
-        g = plan_grasp(mesh, np.eye(4), 0.0, GripperGeometry(), free_closing=along_x)
-        np.testing.assert_allclose(g.tool_pose[:3, 1], along_x, atol=1e-9)
-        np.testing.assert_allclose(g.tool_pose[:3, 0], np.cross(along_x, [0, 0, -1.0]), atol=1e-9)  # right-handed
-    box = trimesh.creation.box(extents=(0.06, 0.04, 0.05))
-    box.apply_translation([0, 0, 0.025])
-    g = plan_grasp(box, np.eye(4), 0.0, GripperGeometry(), free_closing=along_x)
-    assert abs(g.tool_pose[:3, 1] @ np.array([0.0, 1.0, 0.0])) == pytest.approx(1.0)  # across its 4 cm side
-
-
-def test_camera_depth_closing_is_the_view_direction_in_the_table_plane(cylinder_world):
-    from wgps.world import camera_depth_direction
-
-    d = camera_depth_direction(cylinder_world.task)
-    view = -np.asarray(cylinder_world.task.camera.camera_to_world)[:3, 2]
-    assert d[2] == 0.0 and np.linalg.norm(d) == pytest.approx(1.0)
-    assert abs(d[:2] @ view[:2]) == pytest.approx(np.linalg.norm(view[:2]))  # parallel to the view, either sign
+        g = plan_grasp(mesh, np.eye(4), 0.0, GripperGeometry())
+        np.testing.assert_allclose(g.tool_pose[:3, 1], PREFERRED_CLOSING, atol=1e-9)
+        np.testing.assert_allclose(g.tool_pose[:3, 0], np.cross(PREFERRED_CLOSING, [0, 0, -1.0]), atol=1e-9)
 
 
 def test_object_too_large_for_gripper():
-    import trimesh
-
     big = trimesh.creation.box(extents=(0.2, 0.2, 0.05))
     with pytest.raises(GraspError, match="too large for the gripper"):
         plan_grasp(big, np.eye(4), 0.0, GripperGeometry())
 
 
 def test_primitive_fit_recovers_known_primitives():
-    import trimesh
-
-    from wgps.grasp.primitives import fit_primitives
-
     lying = trimesh.creation.cylinder(radius=0.03, height=0.07, sections=64)
     lying.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))  # axis along x
     best = fit_primitives(lying)[0]
@@ -162,10 +137,6 @@ def test_primitive_fit_recovers_known_primitives():
 
 def test_flat_parts_are_pinched_low_and_too_thin_ones_named():
     """A 6 mm plate gets a fingertip pinch 1 mm above the table; a 4 mm one is too flat, with the limit."""
-    import trimesh
-
-    from wgps.grasp.planner import MIN_PINCH, TIP_CLEARANCE
-
     gripper = GripperGeometry()
     tip_depth = gripper.mount_offset + gripper.finger_length - gripper.tool_offset
     pose = np.eye(4)

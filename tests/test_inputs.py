@@ -25,6 +25,8 @@ from wgps.config import PROJECT_ROOT, SceneConfig
 from wgps.errors import WgpsError
 from wgps.scene import objects
 from wgps.scene import stage as scene_stage
+from wgps.scene.prims import SceneError
+from wgps.scene.validate import validate_stage
 
 #: No example database: it would be written into the repository (``.hypothesis/``).
 FUZZ = dict(deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
@@ -253,7 +255,7 @@ def check_task(task: scene_stage.TaskScene) -> None:
 def load_and_validate(path) -> None:
     """validate_stage and load_task agree: no problems <=> the task loads."""
     stage = one_line_or(lambda: scene_stage._open_stage(path))
-    problems = scene_stage.validate_stage(stage, path) if stage is not None else None
+    problems = validate_stage(stage, path) if stage is not None else None
     for p in problems or []:
         assert isinstance(p, str) and p.strip() and "\n" not in p, repr(p)
     task = one_line_or(lambda: scene_stage.load_task(SceneConfig(stage=str(path))))
@@ -295,28 +297,28 @@ def _bad_stage(tmp_path, name: str, old: str, new: str):
 
 def test_stage_messages_name_value_and_place(tmp_path):
     f0 = _bad_stage(tmp_path, "f0.usda", FOCAL, "focalLength = 0")
-    assert scene_stage.validate_stage(scene_stage._open_stage(f0)) == [
+    assert validate_stage(scene_stage._open_stage(f0)) == [
         "camera /World/Camera.focalLength = 0.0: must be a finite number > 0 [mm]"
     ]
     tiny = _bad_stage(tmp_path, "f_tiny.usda", FOCAL, "focalLength = 1e-30")  # found by the stage fuzz test
-    [problem] = scene_stage.validate_stage(scene_stage._open_stage(tiny))
+    [problem] = validate_stage(scene_stage._open_stage(tiny))
     assert problem.startswith("camera /World/Camera: vertical field of view 180 degrees") and "under 170" in problem
     syntax = _bad_stage(tmp_path, "syntax.usda", 'def Xform "Robot"', 'def Xform "Robot" oops')
     line = syntax.read_text().splitlines().index('    def Xform "Robot" oops') + 1
-    with pytest.raises(scene_stage.SceneError, match=rf"syntax\.usda, line {line}, column \d+: Expected }}"):
+    with pytest.raises(SceneError, match=rf"syntax\.usda, line {line}, column \d+: Expected }}"):
         scene_stage.load_task(SceneConfig(stage=str(syntax)))
     friction = _bad_stage(tmp_path, "mu.usda", "physics:staticFriction = 0.8", "physics:staticFriction = -1")
-    with pytest.raises(scene_stage.SceneError, match=r"TableMaterial\.physics:staticFriction = -1\.0: must be >= 0"):
+    with pytest.raises(SceneError, match=r"TableMaterial\.physics:staticFriction = -1\.0: must be >= 0"):
         scene_stage.load_task(SceneConfig(stage=str(friction)))
     # found by the stage fuzz test: pxr raised its own error wherever the table's transform was computed
     xf = _bad_stage(
         tmp_path, "xf.usda", "double3 xformOp:translate = (0.8", "horizontalAperture xformOp:translate = (0.8"
     )
-    assert scene_stage.validate_stage(scene_stage._open_stage(xf)) == [
+    assert validate_stage(scene_stage._open_stage(xf)) == [
         "/World/Table: USD cannot evaluate its transform: USD: Invalid combination of opType (TypeTranslate) and "
         "opVal ((0.8, -0.3, 0.725))."
     ]
-    with pytest.raises(scene_stage.SceneError, match=r"xf\.usda: /World/Table: USD cannot evaluate its transform"):
+    with pytest.raises(SceneError, match=r"xf\.usda: /World/Table: USD cannot evaluate its transform"):
         scene_stage.load_task(SceneConfig(stage=str(xf)))
 
 
@@ -335,7 +337,7 @@ def test_declared_resolution_is_read(tmp_path):
 
 @pytest.mark.slow
 def test_command_lines_print_one_error_line(tmp_path):
-    """Bad stages and meshes end the tools with a message and a non-zero status, never a traceback."""
+    """Bad stages and meshes end the commands with a message and a non-zero status, never a traceback."""
     f0 = _bad_stage(tmp_path, "f0.usda", FOCAL, "focalLength = 0")
     syntax = _bad_stage(tmp_path, "syntax.usda", "float focalLength", "float focalLength focalLength")
     wide = _bad_stage(tmp_path, "wide.usda", "(150, 150)", "(320, 240)")
@@ -344,8 +346,8 @@ def test_command_lines_print_one_error_line(tmp_path):
     write_mesh(tri, np.array([[0, 0, 0], [30, 0, 0], [0, 30, 0.0]]), np.array([[0, 1, 2]]))
     nan = tmp_path / "nan.obj"
     write_mesh(nan, np.array([[0, 0, 0], [30, 0, 0], [0, 30, 0], [0, 0, math.nan]]), np.array([[0, 1, 2], [0, 1, 3]]))
-    inspect = [sys.executable, "tools/inspect_scene.py"]
-    demo = [sys.executable, "-m", "wgps.demo", "--out", str(tmp_path / "demo"), "--no-record"]
+    inspect = [sys.executable, "-m", "wgps", "inspect"]
+    demo = [sys.executable, "-m", "wgps", "demo", "--out", str(tmp_path / "demo"), "--no-record"]
     runs = {
         "validate f0": (inspect + [str(f0), "--validate"], 1, "invalid: camera /World/Camera.focalLength = 0.0"),
         "validate syntax": (inspect + [str(syntax), "--validate"], 1, "syntax.usda, line"),

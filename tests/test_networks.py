@@ -80,34 +80,22 @@ def test_images_to_tensor_is_channels_first_in_unit_range():
     assert torch.allclose(t[0, :, 1, 2], torch.tensor([1.0, 0.0, 0.2])) and float(t.sum()) == pytest.approx(1.2)
 
 
-def test_vision_points_give_the_vision_head_estimate_against_the_believed_posture():
-    """With vision_points the FC layers read the pre-trained head's object points minus the believed
-    posture's, in CORRECTION_SCALE units; the head is the vision net's, frozen, and moving the believed
-    points moves the action as moving the image's estimate the other way would."""
-    from wgps.policy.networks import CORRECTION_SCALE
+def test_policy_net_has_the_parameters_of_the_committed_policies():
+    """The state dict of every policy.pt in results/policies (conv layers, spatial softmax, 3 FC layers on the
+    64 feature points and the 32 state terms, observation normalisation), key for key and shape for shape."""
+    pol = PolicyNet(64)
+    assert pol.fc[0].in_features == 64 + 32 and pol.head_parameters() == list(pol.fc.parameters())
+    assert list(pol.state_dict()) == [
+        "obs_mean",
+        "obs_std",
+        *(f"encoder.conv.{i}.{p}" for i in (0, 2, 4) for p in ("weight", "bias")),
+        "encoder.softmax.temperature",
+        "encoder.softmax.pos_x",
+        "encoder.softmax.pos_y",
+        *(f"fc.{i}.{p}" for i in (0, 2, 4) for p in ("weight", "bias")),
+    ]
+    from wgps.config import PROJECT_ROOT
 
-    torch.manual_seed(0)
-    vision = VisionNet(64)
-    with torch.no_grad():
-        vision.label_mean.copy_(torch.randn(18) * 0.1)
-        vision.label_std.copy_(torch.rand(18) * 0.05 + 0.01)
-    pol = PolicyNet(64, vision_points=True)
-    pol.load_vision(vision)
-    assert pol.fc[0].in_features == 64 + 32 + 9
-    assert not any(p.requires_grad for p in pol.points.parameters())
-    assert all(p not in set(pol.head_parameters()) for p in pol.points.parameters())
-    img, state, believed = torch.rand(2, 3, 64, 64), torch.randn(2, 32), torch.randn(2, 9) * 0.05
-    features = pol.encoder(img)
-    estimate = vision.predict(img)[:, 9:]
-    seen = []
-    hook = pol.fc[0].register_forward_hook(lambda m, inp, out: seen.append(inp[0][:, -9:].detach()))
-    with torch.no_grad():
-        u = pol.forward_features(features, state, believed)
-    hook.remove()
-    assert torch.allclose(seen[0], (estimate - believed) / CORRECTION_SCALE, atol=1e-4)
-    with torch.no_grad():
-        assert (pol.forward_features(features, state, believed + 0.02) - u).abs().max() > 1e-4
-    with pytest.raises(ValueError, match="believed"):
-        pol.forward_features(features, state)
-    plain = PolicyNet(64)
-    assert plain.points is None and plain.fc[0].in_features == 64 + 32
+    committed = torch.load(PROJECT_ROOT / "results/policies/primitives.pt", weights_only=False)["policy"]["net"]
+    full = PolicyNet(150).state_dict()
+    assert [(k, tuple(v.shape)) for k, v in committed.items()] == [(k, tuple(v.shape)) for k, v in full.items()]

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from wgps.demo import output_stem
 from wgps.errors import WgpsError
-from wgps.evaluate.cli import object_list
+from wgps.evaluate.options import object_list, output_stem
 from wgps.scene.objects import resolve_object
 from wgps.scene.parts import part_set
 

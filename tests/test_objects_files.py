@@ -1,6 +1,6 @@
 """Checks that the checked-in target objects in scenes/objects follow the object-file convention.
 
-The files are produced by ``tools/make_objects.py``; these tests only read them (fast, no
+The files are produced by ``wgps scenes``; these tests only read them (fast, no
 simulation), so a hand edit or a broken regeneration is caught before a scene loads it.
 """
 
@@ -22,7 +22,7 @@ TOL = 1e-5  # metres; points are stored as float32
 
 def open_stage(name: str) -> Usd.Stage:
     path = OBJECTS_DIR / f"{name}.usda"
-    assert path.is_file(), f"{path} missing: run python tools/make_objects.py"
+    assert path.is_file(), f"{path} missing: run wgps scenes objects"
     stage = Usd.Stage.Open(str(path))
     assert stage is not None
     return stage

@@ -1,4 +1,4 @@
-"""The generated test parts in scenes/parts (tools/make_parts.py) and the demo on them.
+"""The generated test parts in scenes/parts (``wgps parts``) and the demo on them.
 
 Fast tests read the checked-in sets and regenerate them in a temporary folder (a few seconds); the
 demo test builds two Worlds and is marked ``slow``.
@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import importlib.util
 import json
 from pathlib import Path
 
@@ -19,7 +18,7 @@ from conftest import numbers_hold
 from pxr import Usd, UsdGeom, UsdPhysics
 
 from wgps.config import PROJECT_ROOT, SceneConfig
-from wgps.scene import parts
+from wgps.scene import parts, parts_gen
 from wgps.scene.objects import resolve_object
 from wgps.scene.stage import load_task
 
@@ -36,13 +35,6 @@ def manifest_entries() -> list[tuple[str, dict]]:
 
 
 ENTRIES = manifest_entries()
-
-
-def make_parts_tool():
-    spec = importlib.util.spec_from_file_location("make_parts", PROJECT_ROOT / "tools" / "make_parts.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def usd_mesh(path: Path) -> tuple[trimesh.Trimesh, float]:
@@ -95,8 +87,9 @@ def _assert_same_part(kept: Path, made: Path) -> None:
 def test_tool_is_deterministic_and_the_sets_are_up_to_date(tmp_path, capsys):
     """Regenerating the sets reproduces the checked-in parts (the same manifest and the same solids); another
     seed gives other parts."""
-    tool = make_parts_tool()
-    assert tool.main(["--out", str(tmp_path)]) == 0
+    from wgps.cli import main
+
+    assert main(["parts", "--out", str(tmp_path)]) == 0
     for folder in SETS.values():
         made = tmp_path / folder.name
         names = sorted(p.name for p in folder.iterdir())
@@ -105,20 +98,20 @@ def test_tool_is_deterministic_and_the_sets_are_up_to_date(tmp_path, capsys):
             if (folder / name).read_bytes() != (made / name).read_bytes():
                 _assert_same_part(folder / name, made / name)
         assert sum(p.stat().st_size for p in folder.iterdir()) < 400_000, "keep a set small enough to commit"
-    assert tool.main(["--set", "dev", "--seed", "5", "--count", "1", "--out", str(tmp_path / "other")]) == 0
+    assert main(["parts", "--set", "dev", "--seed", "5", "--count", "1", "--out", str(tmp_path / "other")]) == 0
     other = json.loads((tmp_path / "other" / "dev" / parts.MANIFEST).read_text())["parts"]
     dev = json.loads((SETS["parts-dev"] / parts.MANIFEST).read_text())["parts"]
     assert len(other) == len(parts.FAMILIES)
     assert [e["size"] for e in other] != [e["size"] for e in dev[::2]]
-    again = parts.make_part("gear", 1234, 0)
-    same = parts.make_part("gear", 1234, 0)
+    again = parts_gen.make_part("gear", 1234, 0)
+    same = parts_gen.make_part("gear", 1234, 0)
     assert np.array_equal(again.mesh.vertices, same.mesh.vertices) and again.mass == same.mass
 
 
 @pytest.mark.parametrize(("set_name", "entry"), ENTRIES, ids=[e["name"] for _, e in ENTRIES])
 def test_part_is_plausible_and_loads(set_name, entry):
     per_set = {f"parts-{s}": parts.SET_COUNTS[s] * len(parts.SET_FAMILIES[s]) for s in parts.SET_SEEDS}
-    assert len(ENTRIES) == sum(per_set.values()), "run python tools/make_parts.py"
+    assert len(ENTRIES) == sum(per_set.values()), "run wgps parts"
     usd = SETS[set_name] / f"{entry['name']}.usda"
     stl = usd.with_suffix(".stl")
     mesh = trimesh.load_mesh(stl)  # processed: the STL's per-face vertices welded
@@ -129,32 +122,33 @@ def test_part_is_plausible_and_loads(set_name, entry):
 
     ext = mesh.extents
     assert np.allclose(ext, entry["size"], atol=2e-5)
-    assert parts.ACROSS_RANGE[0] <= max(ext[:2]) <= parts.ACROSS_RANGE[1]
-    assert parts.HEIGHT_RANGE[0] <= ext[2] <= parts.HEIGHT_RANGE[1]
-    assert ext.min() >= parts.MIN_SIDE
+    assert parts_gen.ACROSS_RANGE[0] <= max(ext[:2]) <= parts_gen.ACROSS_RANGE[1]
+    assert parts_gen.HEIGHT_RANGE[0] <= ext[2] <= parts_gen.HEIGHT_RANGE[1]
+    assert ext.min() >= parts_gen.MIN_SIDE
     # The frame is the bottom centre of the bounding box.
     lo, hi = mesh.bounds
     assert np.allclose([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]], 0.0, atol=1e-6)
 
-    assert parts.MASS_RANGE[0] <= entry["mass"] <= parts.MASS_RANGE[1]
+    assert parts_gen.MASS_RANGE[0] <= entry["mass"] <= parts_gen.MASS_RANGE[1]
     primitive = entry["family"] in parts.PRIMITIVE_FAMILIES
-    density = parts.PRIMITIVE_DENSITY_RANGE if primitive else parts.DENSITY_RANGE
+    density = parts_gen.PRIMITIVE_DENSITY_RANGE if primitive else parts_gen.DENSITY_RANGE
     assert density[0] <= entry["density"] <= density[1]
     if entry["family"] == "sphere":  # a faceted ball on a face: a little lower and narrower than its diameter
         d = entry["params"]["diameter"]
-        assert parts.PRIMITIVE_WIDTH[0] <= d <= parts.PRIMITIVE_WIDTH[1] and 0.85 * d < ext.min() <= ext.max() <= d
+        assert parts_gen.PRIMITIVE_WIDTH[0] <= d <= parts_gen.PRIMITIVE_WIDTH[1]
+        assert 0.85 * d < ext.min() <= ext.max() <= d
     elif primitive:
-        assert parts.PRIMITIVE_HEIGHT[0] <= ext[2] <= parts.PRIMITIVE_HEIGHT[1]
-        assert parts.PRIMITIVE_WIDTH[0] <= min(ext[:2]) <= max(ext[:2]) <= parts.PRIMITIVE_WIDTH[1] + 1e-6
+        assert parts_gen.PRIMITIVE_HEIGHT[0] <= ext[2] <= parts_gen.PRIMITIVE_HEIGHT[1]
+        assert parts_gen.PRIMITIVE_WIDTH[0] <= min(ext[:2]) <= max(ext[:2]) <= parts_gen.PRIMITIVE_WIDTH[1] + 1e-6
     assert entry["mass"] == pytest.approx(entry["density"] * mesh.volume, rel=1e-3)
     assert usd_mass == pytest.approx(entry["mass"], rel=1e-6)
 
     # Resting pose: the centre of mass (of the solid, and of the convex hull the simulator collides
     # and weighs) projects inside the support polygon.
-    assert parts.support_margin(mesh) > 0.0
-    assert parts.support_margin(mesh.convex_hull) > 0.0
+    assert parts_gen.support_margin(mesh) > 0.0
+    assert parts_gen.support_margin(mesh.convex_hull) > 0.0
     # ...with room to spare: a pose that tips at 1.4 deg (the first test_blob_0) tumbled at rest.
-    assert parts.tipping_angle(mesh.convex_hull) > 5.0
+    assert parts_gen.tipping_angle(mesh.convex_hull) > 5.0
 
     assert resolve_object(str(usd)) == (usd.stem, str(usd.resolve()))
     assert resolve_object(str(stl), 1.0, entry["mass"])[0] == stl.stem
@@ -165,7 +159,7 @@ def test_part_is_plausible_and_loads(set_name, entry):
 @pytest.mark.slow
 def test_demo_tabulates_graspable_and_ungraspable_parts(tmp_path):
     """One small generated part and a 30 cm crate: a row each, the crate with its reason, no abort."""
-    from wgps.demo import main
+    from wgps.cli import main
 
     crate = tmp_path / "crate 30cm.stl"
     trimesh.creation.box((0.3, 0.3, 0.2)).export(crate)
@@ -173,7 +167,7 @@ def test_demo_tabulates_graspable_and_ungraspable_parts(tmp_path):
     out = tmp_path / "demo"
     # One condition (one world per object) keeps the test short.
     argv = ["--objects", f"{part},{crate}", "--out", str(out), "--no-record", "--scene.conditions", "[[0,0,0]]"]
-    assert main(argv) in (0, 1)
+    assert main(["demo", *argv]) in (0, 1)
     with open(out / "grasps.csv") as f:
         rows = list(csv.DictReader(f))
     assert [r["object"] for r in rows] == ["test_nut_1", "crate 30cm"]

@@ -12,14 +12,16 @@ import pytest
 from wgps.config import PROJECT_ROOT, SceneConfig
 from wgps.scene import stage as scene_stage
 from wgps.scene.objects import ObjectError
+from wgps.scene.prims import SceneError
 from wgps.scene.robot import ARM_JOINTS, ROBOT_URI_SCHEME, GripperGeometry, build_right_arm_urdf, find_package_urdf
+from wgps.scene.validate import validate_stage
 
 TASK = PROJECT_ROOT / "scenes" / "task.usda"
 
 
 def test_task_stage_is_valid():
     stage = scene_stage._open_stage(TASK)
-    assert scene_stage.validate_stage(stage) == []
+    assert validate_stage(stage) == []
     task = scene_stage.load_task(SceneConfig())
     assert task.object_name == "cylinder"
     assert abs(task.table_top_z - 0.75) < 1e-6
@@ -55,11 +57,11 @@ def test_missing_and_broken_inputs(tmp_path):
     bad.write_text("this is not a mesh")
     with pytest.raises(ObjectError, match="bad.stl"):
         scene_stage.load_task(SceneConfig(object=str(bad)))
-    with pytest.raises(scene_stage.SceneError, match="not found"):
+    with pytest.raises(SceneError, match="not found"):
         scene_stage.load_task(SceneConfig(stage=str(tmp_path / "none.usda")))
     broken = tmp_path / "broken.usda"
     broken.write_text('#usda 1.0\ndef Xform "World" {\n  this is not usd\n')
-    with pytest.raises(scene_stage.SceneError, match="broken.usda"):
+    with pytest.raises(SceneError, match="broken.usda"):
         scene_stage.load_task(SceneConfig(stage=str(broken)))
 
 
@@ -76,11 +78,11 @@ def test_validate_lists_each_problem(tmp_path):
     spec = layer.GetPrimAtPath("/World/Object")
     spec.referenceList.explicitItems = [Sdf.Reference(str(PROJECT_ROOT / "scenes" / "objects" / "cube.usda"))]
     layer.Save()
-    problems = scene_stage.validate_stage(Usd.Stage.Open(str(path)))
+    problems = validate_stage(Usd.Stage.Open(str(path)))
     assert any("camera" in p for p in problems)
     assert any("robot URDF not found" in p for p in problems)
     r = subprocess.run(
-        [sys.executable, "tools/inspect_scene.py", str(path), "--validate"],
+        [sys.executable, "-m", "wgps", "inspect", str(path), "--validate"],
         cwd=PROJECT_ROOT,
         capture_output=True,
         text=True,
@@ -92,7 +94,7 @@ def test_validate_lists_each_problem(tmp_path):
 @pytest.mark.slow
 def test_inspect_missing_file_is_one_line():
     r = subprocess.run(
-        [sys.executable, "tools/inspect_scene.py", "no_such_scene.usda"],
+        [sys.executable, "-m", "wgps", "inspect", "no_such_scene.usda"],
         cwd=PROJECT_ROOT,
         capture_output=True,
         text=True,
@@ -124,7 +126,9 @@ def test_inspect_json_render_record(tmp_path):
     r = subprocess.run(
         [
             sys.executable,
-            "tools/inspect_scene.py",
+            "-m",
+            "wgps",
+            "inspect",
             str(TASK),
             "--json",
             "--render",
@@ -156,7 +160,7 @@ def test_object_too_large_is_one_line(tmp_path):
     big = tmp_path / "crate.stl"
     trimesh.creation.box(extents=(0.15, 0.12, 0.05)).export(big)
     r = subprocess.run(
-        [sys.executable, "tools/inspect_scene.py", str(TASK), "--object", str(big)],
+        [sys.executable, "-m", "wgps", "inspect", str(TASK), "--object", str(big)],
         cwd=PROJECT_ROOT,
         capture_output=True,
         text=True,

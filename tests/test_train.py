@@ -4,6 +4,7 @@ another config's folder, resume equality, the trained policy's checkpoint and re
 from __future__ import annotations
 
 import json
+import pickle
 import random
 import subprocess
 import sys
@@ -33,10 +34,10 @@ TINY = [
 
 
 def run(*args):
-    """``python -m wgps.train`` with ``args``, in this process's place (one worker unless ``args`` say)."""
+    """``wgps train`` with ``args``, in this process's place (one worker unless ``args`` say)."""
     workers = [] if "--workers" in args else ["--workers", "1"]
     return subprocess.run(
-        [sys.executable, "-m", "wgps.train", *workers, *args], cwd=PROJECT_ROOT, capture_output=True, text=True
+        [sys.executable, "-m", "wgps", "train", *workers, *args], cwd=PROJECT_ROOT, capture_output=True, text=True
     )
 
 
@@ -66,7 +67,21 @@ def test_bad_config_key_is_one_line(tmp_path):
     assert r.returncode == 2
     assert "unknown config key trajopt.'kl_stepp' (did you mean 'kl_step'?)" in r.stderr and "Traceback" not in r.stderr
     r = run("--out", str(tmp_path / "x"), "--seed", "one")
-    assert r.returncode == 2 and "config key 'seed' expects int, got 'one'" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2 and "argument --seed: invalid int value: 'one'" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_retired_key_on_the_command_line_is_one_line(tmp_path):
+    r = run("--out", str(tmp_path / "x"), "--policy.linear_skip", "true")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip().splitlines() == [
+        "error: config key 'policy.linear_skip' was removed on 2026-12-24: a linear map from the observed state to "
+        "the torques beside the FC layers showed no gain; measured in results/vision_mask/linear_skip/ (delete it "
+        "from the config file or the command line)"
+    ]
+    assert not (tmp_path / "x").exists()
+
+
+CHECKPOINTS = ("checkpoint.prev.pkl", "checkpoint.pkl")
 
 
 def tiny_mdgps(vision_dir) -> list[str]:
@@ -175,7 +190,7 @@ def test_mdgps_smoke_resume_and_policy(tmp_path):
         "checkpoint.pkl",
         "result.json",
         "policy.pt",
-        "recordings/cylinder.usda",
+        "recordings/cylinder.usdc",
     ):
         assert (full / name).is_file(), name
     a, b = (torch.load(p / "policy.pt", weights_only=False) for p in (full, split))
@@ -187,6 +202,20 @@ def test_mdgps_smoke_resume_and_policy(tmp_path):
     # the policy ran in the world for its 10 steps: too short to reach the cylinder, so a judged miss
     assert final["rollouts"] == 2 and final["grasp_success"] == 0.0 and final["final_eef_distance_m"] > 0.1
     assert set(result["seconds"]) >= {"sample", "grasp", "dynamics", "sstep", "iterations"}
+    # wgps export-policy writes the policy of either checkpoint: the last is the run's own policy.pt
+    from wgps.cli import main
+
+    live = [pickle.loads((full / f).read_bytes())["algorithm"]["policy"]["net"] for f in CHECKPOINTS]
+    for which, expected in (("previous", live[0]), ("last", live[1])):
+        out = tmp_path / f"{which}.pt"
+        assert main(["export-policy", str(full), "--which", which, "--out", str(out)]) == 0
+        written = torch.load(out, weights_only=False)
+        assert all(torch.equal(written["policy"]["net"][k], v) for k, v in expected.items()), which
+        assert written["config"] == a["config"] and written["camera"] == a["camera"]
+    assert all(torch.equal(a["policy"]["net"][k], v) for k, v in live[1].items())
+    # wgps vision --errors measures the run's pre-trained net on its data set's held-out images
+    (dataset,) = (tmp_path / "vision").glob("dataset_*")
+    assert main(["vision", "--errors", str(dataset), "--seed", str(a["config"]["seed"])]) == 0
 
 
 def test_code_segments_name_the_code_of_each_stretch_of_iterations():
@@ -227,7 +256,7 @@ def _train_until_done(out, args, env=None):
     import os
 
     r = subprocess.run(
-        [sys.executable, "-m", "wgps.train", "--workers", "1", "--out", str(out), *args],
+        [sys.executable, "-m", "wgps", "train", "--workers", "1", "--out", str(out), *args],
         cwd=PROJECT_ROOT,
         capture_output=True,
         text=True,
@@ -319,107 +348,11 @@ def test_mdgps_with_believed_pose_errors_resumes_exactly(tmp_path):
     assert _rows(full, ("sstep_loss",)) != _rows(plain, ("sstep_loss",))
 
 
-@pytest.mark.slow
-def test_trained_policy_averages_the_last_sstep_policies(tmp_path):
-    """policy.average_iterations = 2: policy.pt holds the mean weights of the policies after the last two
-    S-steps (the checkpoints keep the latest live policy), also after a resume, while training itself,
-    which samples from the latest, is the same as with 1."""
-    import pickle
-
-    import torch
-
-    args = tiny_mdgps(tmp_path / "vision")
-    keys = ("mean_cost", "final_eef_distance_m", "kl", "grasp_success")
-    full, split = _resume_equals_uninterrupted(tmp_path, [*args, "--policy.average_iterations", "2"], keys)
-    last_run = tmp_path / "last"
-    r = run("--out", str(last_run), *args, "--policy.average_iterations", "1")
-    assert r.returncode == 0, r.stderr[-2000:]
-    assert _rows(last_run, keys) == _rows(full, keys)
-    live = [
-        pickle.loads((full / f).read_bytes())["algorithm"]["policy"]["net"]
-        for f in ("checkpoint.prev.pkl", "checkpoint.pkl")
-    ]
-    last, mean, resumed = (
-        torch.load(d / "policy.pt", weights_only=False)["policy"]["net"] for d in (last_run, full, split)
-    )
-    moved = 0
-    for name, v in mean.items():
-        assert torch.equal(last[name], live[1][name]), name
-        assert torch.equal(v, (live[0][name] + live[1][name]) / 2), name
-        assert torch.equal(resumed[name], v), name
-        moved += not torch.equal(live[0][name], live[1][name])
-    assert moved > 0  # the second S-step changed the policy, so the mean is neither of the two
-    # tools/checkpoint_policy.py writes the same policies from a run trained without the average
-    for which, expected in (("mean", mean), ("previous", live[0])):
-        out = tmp_path / f"{which}.pt"
-        r = subprocess.run(
-            [sys.executable, "tools/checkpoint_policy.py", str(last_run), "--which", which, "--out", str(out)],
-            cwd=PROJECT_ROOT,
-            capture_output=True,
-            text=True,
-        )
-        assert r.returncode == 0, r.stderr[-2000:]
-        written = torch.load(out, weights_only=False)["policy"]["net"]
-        assert all(torch.equal(written[k], v) for k, v in expected.items()), which
-
-
-@pytest.mark.slow
-def test_sstep_replay_resumes_exactly_and_changes_the_policy(tmp_path):
-    """policy.replay_iterations = 2: the S-step also regresses on the previous iteration's samples, which
-    the checkpoint keeps. Three iterations (frozen, frozen, full) in one go equal one, then a resume;
-    from iteration 1 on the S-step learns from more than its own samples."""
-    args = tiny_mdgps(tmp_path / "vision")
-    for key, value in (("--algorithm.iterations", "3"), ("--algorithm.frozen_conv_iterations", "2")):
-        args[args.index(key) + 1] = value
-    keys = ("mean_cost", "final_eef_distance_m", "kl", "sstep_loss", "conv_trained")
-    full, _ = _resume_equals_uninterrupted(tmp_path, [*args, "--policy.replay_iterations", "2"], keys)
-    assert [r[-1] for r in _rows(full, keys)] == ["False", "False", "True"]
-    plain = tmp_path / "plain"
-    assert run("--out", str(plain), *args).returncode == 0
-    loss = [float(v) for (v,) in _rows(full, ("sstep_loss",))]
-    loss_plain = [float(v) for (v,) in _rows(plain, ("sstep_loss",))]
-    assert loss[0] == pytest.approx(loss_plain[0], rel=1e-6)  # nothing to replay yet
-    assert all(abs(a - b) > 1e-6 * abs(b) for a, b in zip(loss[1:], loss_plain[1:]))
-
-
-@pytest.mark.slow
-def test_feature_dropout_resumes_exactly_and_changes_the_policy(tmp_path):
-    """policy.feature_dropout draws its masks from the run's generator, so a resumed run through a
-    frozen and a full S-step equals an uninterrupted one; the S-step's loss differs from the plain run's."""
-    args = tiny_mdgps(tmp_path / "vision")  # a frozen, then a full S-step
-    keys = ("mean_cost", "final_eef_distance_m", "kl", "sstep_loss", "conv_trained")
-    full, _ = _resume_equals_uninterrupted(tmp_path, [*args, "--policy.feature_dropout", "0.3"], keys)
-    assert [r[-1] for r in _rows(full, keys)] == ["False", "True"]
-    plain = tmp_path / "plain"
-    assert run("--out", str(plain), *args).returncode == 0
-    loss = [float(v) for (v,) in _rows(full, ("sstep_loss",))]
-    loss_plain = [float(v) for (v,) in _rows(plain, ("sstep_loss",))]
-    assert all(abs(a - b) > 1e-6 * abs(b) for a, b in zip(loss, loss_plain))
-
-
-@pytest.mark.slow
-def test_vision_points_anchor_resumes_exactly_and_reports_the_head_error(tmp_path):
-    """policy.vision_points_anchor (here training the head) holds the vision head to the samples' true
-    points, replayed ones too: the checkpoint keeps those points, so a resumed run through a frozen and a
-    full S-step equals an uninterrupted one; every iteration reports the head's error on its samples (NaN
-    without the head)."""
-    args = tiny_mdgps(tmp_path / "vision")
-    anchored = [*args, "--policy.vision_points", "true", "--policy.vision_points_anchor", "0.1"]
-    anchored += ["--policy.vision_points_train_head", "true"]
-    keys = ("mean_cost", "final_eef_distance_m", "kl", "sstep_loss", "points_error_cm")
-    full, _ = _resume_equals_uninterrupted(tmp_path, [*anchored, "--policy.replay_iterations", "2"], keys)
-    errors = [float(v) for (v,) in _rows(full, ("points_error_cm",))]
-    assert all(0 < e < 100 for e in errors), errors
-    plain = tmp_path / "plain"
-    assert run("--out", str(plain), *args).returncode == 0
-    assert all(v == "nan" for (v,) in _rows(plain, ("points_error_cm",)))
-
-
 def test_learner_threads_follow_omp_num_threads(monkeypatch):
     """Two jobs at once set OMP_NUM_THREADS=1 so their torch threads do not fight over the cores."""
     import os
 
-    from wgps.workers import learner_threads
+    from wgps.cores import learner_threads
 
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     assert learner_threads() == 1

@@ -183,10 +183,6 @@ def test_the_dataset_is_named_by_the_stage_file_not_only_its_path(tmp_path):
     assert before == dataset_dir(cfg) and before.parent == tmp_path
     stage.write_text(text.replace("float focalLength = ", "float focalLength = 1"))  # another camera, same path
     assert dataset_dir(cfg) != before
-    turned = load_config(
-        WorldConfig, None, [f"scene.stage={stage}", f"vision.dir={tmp_path}", "grasp.free_closing=camera_depth"]
-    )
-    assert dataset_dir(turned) != dataset_dir(cfg)  # its labels' object points turn with the grasp
 
 
 def test_missing_dataset_is_named(tmp_path):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 
+import newton
 import numpy as np
 import pytest
 from conftest import make_world
@@ -116,8 +117,6 @@ def test_image_shows_the_object(cylinder_world):
     q = w.state_0.joint_q.numpy()
     q[w.object_coords[0] + 2] -= 5.0  # sink the object out of view
     w.state_0.joint_q.assign(q)
-    import newton
-
     newton.eval_fk(w.model, w.state_0.joint_q, w.state_0.joint_qd, w.state_0)
     without = w.render()
     changed = np.any(img[0] != without[0], axis=-1)

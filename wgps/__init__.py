@@ -1,6 +1,6 @@
 """wgps: visuomotor grasping policies by Guided Policy Search on a differentiable Newton (Warp) simulator.
 
-The public API (the tools use only this; everything else is implementation)::
+The public API (the commands of :mod:`wgps.cli` build on it; everything else is implementation)::
 
     import wgps
 
@@ -8,7 +8,7 @@ The public API (the tools use only this; everything else is implementation)::
     world = wgps.World(cfg, num_worlds=4)             # batched worlds of the task
     dyn = wgps.make_dynamics(cfg, world)              # analytic | fitted | analytic+fitted
     algo, _ = wgps.make_algorithm(cfg)                # trajectory-only or MDGPS
-    result = wgps.run_training(cfg, Path("runs/x"))   # what `python -m wgps.train` does
+    result = wgps.run_training(cfg, Path("runs/x"))   # what `wgps train` does
     policy, cfg = wgps.load_policy("runs/x")          # a trained policy.pt
     trials = wgps.run_trials(world, policy, conditions, rng)   # N trials of any controller
 
@@ -34,7 +34,7 @@ _EXPORTS = {
     "Algorithm": "wgps.algorithm",
     "make_algorithm": "wgps.train",
     "run_training": "wgps.train",
-    "run_trials": "wgps.evaluate.trials",
+    "run_trials": "wgps.rollout",
     "OpenLoopPlanner": "wgps.evaluate.baselines",
     "load_policy": "wgps.policy.policy",
     "save_policy": "wgps.policy.policy",

@@ -39,9 +39,9 @@ import numpy as np
 from wgps.config import PROJECT_ROOT, with_object
 from wgps.controller import Controller, LinearGaussianController, StackedController
 from wgps.cost import GraspCost
-from wgps.dynamics import Dynamics
 from wgps.errors import WgpsError
-from wgps.evaluate.trials import TrialResult, final_eef_distance
+from wgps.recording import recording_path
+from wgps.rollout import TrialResult, final_eef_distance
 from wgps.samples import Samples
 from wgps.scene.parts import expand_objects
 from wgps.trajopt import TrajInfo, TrajOptError, estimate_cost, init_controller, new_step_multiplier, update
@@ -106,18 +106,6 @@ class _Object:
     index: int
     """Its place in the expanded object list (part of its jobs' noise seeds)."""
     conditions: list[int] = dataclasses.field(default_factory=list)
-
-
-def condition_info(
-    S: Samples, dynamics: Dynamics, cost: GraspCost, initial_state_var: float
-) -> tuple[TrajInfo, np.ndarray, float]:
-    """What the C-step needs from one condition's samples: (TrajInfo, cost per sample [N], mean grasp cost)."""
-    Cm, cv, cc, l = cost.quadratic(S.x, S.u)
-    grasp = cost.grasp_term(S.grasp_success)
-    dyn = dynamics.fit(S)
-    x0 = S.x[:, 0]
-    x0sigma = np.cov(x0.T, bias=True) + initial_state_var * np.eye(DX)
-    return TrajInfo(dyn, Cm, cv, cc, x0.mean(axis=0), x0sigma), l.sum(axis=1) + grasp, float(grasp.mean())
 
 
 def adjusted_step_mult(
@@ -273,17 +261,13 @@ class Algorithm:
     def pose_errors(self, n: int) -> tuple[np.ndarray | None, np.ndarray | None]:
         """Errors of the object pose given to the planner for ``n`` training samples: positions [n, 3] [m]
         uniform in a disc of ``algorithm.pose_error_radius``, yaws [n] [rad] uniform in
-        +-``algorithm.pose_error_yaw``, both zero outside a random ``algorithm.pose_error_share`` of the
-        samples; (None, None) when the errors are off or no policy observes them."""
+        +-``algorithm.pose_error_yaw``; (None, None) when the errors are off or no policy observes them."""
         a = self.cfg.algorithm
-        if not self.needs_images or (a.pose_error_radius == 0 and a.pose_error_yaw == 0) or a.pose_error_share == 0:
+        if not self.needs_images or (a.pose_error_radius == 0 and a.pose_error_yaw == 0):
             return None, None
         r = a.pose_error_radius * np.sqrt(self.pose_rng.uniform(0.0, 1.0, n))
         angle = self.pose_rng.uniform(0.0, 2 * np.pi, n)
         yaw = self.pose_rng.uniform(-a.pose_error_yaw, a.pose_error_yaw, n)
-        if a.pose_error_share < 1.0:  # drawn after the errors: a share of 1 keeps the runs made before it
-            exact = self.pose_rng.uniform(0.0, 1.0, n) >= a.pose_error_share
-            r[exact], yaw[exact] = 0.0, 0.0
         return np.stack([r * np.cos(angle), r * np.sin(angle), np.zeros(n)], axis=1), yaw
 
     def object_colours(self, n: int) -> np.ndarray | None:
@@ -304,8 +288,6 @@ class Algorithm:
         on the pool: samples with grasp outcomes and, when training, each condition's dynamics fit and
         cost expansion (training draws believed-pose errors, :meth:`pose_errors`; the final evaluation
         gives the true pose)."""
-        from wgps.recording import recording_path
-
         jobs = []
         for name in self._objects if itr is None else self.active_objects():
             placements, conds = self.placements(name)
@@ -425,7 +407,10 @@ class Algorithm:
             "pol_covar": np.stack([s.controller.pol_covar for s in self.states]),
             "step_mult": np.array([s.step_mult for s in self.states]),
             "eta": np.array([s.eta for s in self.states]),
-            "prev": [s.prev for s in self.states],
+            # The step adjustment's last iteration (reference, TrajInfo, grasp cost): about 4 MB a condition
+            # at T = 100. Random placements drop it at every draw before it is read, so a resume needs it
+            # only at fixed placements.
+            "prev": [s.prev if self.cfg.algorithm.placements == "fixed" else None for s in self.states],
             "dynamics": {m: s.dynamics_state for m, s in enumerate(self.states) if s.dynamics_state},
             "samples_used": self.samples_used,
             "rng": self.rng.bit_generator.state,

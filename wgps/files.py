@@ -12,6 +12,8 @@ import signal
 import subprocess
 from pathlib import Path
 
+from wgps.errors import WgpsError
+
 _hits: dict[str, int] = {}
 _ROOT = Path(__file__).resolve().parent.parent
 
@@ -33,8 +35,6 @@ def fault_point(name: str) -> None:
 def writable_folder(path: Path, flag: str) -> Path:
     """``path`` as a folder this process may write into (created if missing); a :class:`WgpsError`
     naming ``flag`` (the command-line option that gave it) otherwise."""
-    from wgps.errors import WgpsError
-
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise WgpsError(f"{flag} {path} is a file, not a folder: choose another {flag}")

@@ -7,22 +7,24 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from newton.viewer import ViewerUSD
 
 from wgps.errors import WgpsError
+from wgps.scene.parts import is_object_path
 
 
 def recording_path(folder: Path, *names: str) -> Path:
-    """``folder/<name>_<name>.usda``; a mesh or USD path contributes its file stem, odd characters become ``_``
+    """``folder/<name>_<name>.usdc`` (binary USD, about a quarter of the text form's size); a mesh or USD
+    path contributes its file stem, odd characters become ``_``
     (a dot in any other name too: policies ``br0.1`` and ``br0.2`` are two files)."""
-    from wgps.scene.parts import is_object_path
-
     parts = [Path(n).stem if is_object_path(n) else n for n in names]
     slug = "_".join("".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in part) for part in parts)
-    return Path(folder) / f"{slug}.usda"
+    return Path(folder) / f"{slug}.usdc"
 
 
 class Recorder:
-    """Records one frame per control step of a :class:`~wgps.world.World` to an animated .usda.
+    """Records one frame per control step of a :class:`~wgps.world.World` to an animated USD file
+    (``.usdc`` binary or ``.usda`` text, by the path's suffix).
 
     Worlds are laid out side by side (``spacing`` [m]) so a batch can be watched at once.
     """
@@ -30,8 +32,6 @@ class Recorder:
     def __init__(
         self, world, path: str | Path, max_frames: int = 10_000, spacing: float = 1.5, visible_worlds: int = 4
     ):
-        from newton.viewer import ViewerUSD
-
         path = Path(path)
         if path.suffix not in (".usd", ".usda", ".usdc"):
             raise WgpsError(f"recording path must end in .usd, .usda or .usdc: {path}")

@@ -35,20 +35,10 @@ class Samples:
     obs_features: np.ndarray | None = None
     """[N, T, F] float32 the feature points the acting policy computed from ``obs_image`` (its conv layers
     as they were when it sampled); None: not recorded (another controller acted)."""
-    believed: np.ndarray | None = None
-    """[N, 9] the believed grasping posture's 3 points [m] each sample's ``obs`` measured the eef terms
-    against (the true posture's where the planner was not misled)."""
-    targets: np.ndarray | None = None
-    """[N, 9] the true grasping posture's 3 points [m] at each sample's start (what the cost measures)."""
 
     def observed(self) -> np.ndarray:
         """[N, T, dX] what a policy observed: ``obs``, or ``x`` where they are the same."""
         return self.x if self.obs is None else self.obs
-
-    def per_step(self, points: np.ndarray | None) -> np.ndarray | None:
-        """[N T, 9] per-sample ``points`` [N, 9] (``believed``, ``targets``) for every time step, in the order
-        of a flattened ``obs``; None: not kept."""
-        return None if points is None else np.repeat(points, self.T, axis=0)
 
     def __post_init__(self):
         self.x = np.asarray(self.x, dtype=np.float64)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from tqdm import tqdm
 
 from wgps.controller import Controller
 from wgps.files import fault_point
@@ -46,8 +47,6 @@ def sample(
     F = None  # [W, T, F] the acting policy's feature points, if it reports them
     steps = range(T)
     if progress:
-        from tqdm import tqdm
-
         steps = tqdm(steps, desc="sampling", unit="step", leave=False)
     for t in steps:
         X[:, t] = x
@@ -74,6 +73,4 @@ def sample(
         placement=np.asarray(conditions, dtype=np.float64),
         obs=O,
         obs_features=F,
-        believed=world.believed_target_points.reshape(W, 9).copy(),
-        targets=world.target_points.reshape(W, 9).copy(),
     )

@@ -1,24 +1,14 @@
-"""Train: ``python -m wgps.train [--config CONFIG] [--dynamics KIND] [--out DIR] [--resume] [--section.key VALUE ...]``.
+"""Training as a library: :func:`run_training` (what ``wgps train`` runs), its run folder and metrics.
 
-With no arguments it trains the default MDGPS policy on the cylinder (configs/mdgps_cylinder.toml):
-vision pre-training (made once, kept under ``vision.dir``), then the MDGPS iterations, then the
-trained policy's grasps. ``algorithm.mode = "trajopt"`` improves the linear-Gaussian controllers
-alone (the C-step) and evaluates theirs.
-
-The run folder holds ``config.toml`` (the resolved config), ``metrics.csv`` (one row per
-iteration), ``metrics.png``, ``checkpoint.pkl`` (written atomically after every iteration) and
-``result.json``; MDGPS adds ``policy.pt`` (weights, action variance, observation normalisation,
-config snapshot, code version) and ``recordings/<object>.usda`` (the final policy's rollout and
-grasp; ``<object>`` is a catalogue name or a path's file stem). ``algorithm.objects`` takes catalogue
-names, mesh/USD paths (anywhere) and generated part sets ("parts-dev", "parts-test": every part of
-``scenes/parts/<set>``); a name that is none of these ends the run before any work. ``--resume``
-continues from the last complete iteration, and may extend the run (``--resume --algorithm.iterations 30``);
-a folder that holds a run of another config is refused.
+:func:`make_algorithm` builds the algorithm ``algorithm.mode`` names (MDGPS with its pre-trained vision
+net, or trajectory optimisation alone); :func:`run_training` trains it into a run folder
+(:class:`RunFolder`: the config snapshot, the checkpoints, ``metrics.csv``/``.png``, ``result.json``,
+MDGPS's ``policy.pt`` and recordings), resuming a checkpoint on request. The options and the run
+folder's files are described in :mod:`wgps.cli.train`.
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import io
@@ -28,22 +18,14 @@ import sys
 import time
 from pathlib import Path
 
-from wgps.config import (
-    DynamicsConfig,
-    WorldConfig,
-    config_help,
-    from_snapshot,
-    load_config,
-    split_cli_overrides,
-    to_dict,
-)
-from wgps.dynamics import KINDS
-from wgps.errors import WgpsError, cli_main
+from tqdm import tqdm
+
+from wgps.config import WorldConfig, from_snapshot, to_dict
+from wgps.cores import learner_threads
+from wgps.errors import WgpsError
 from wgps.files import atomic_write, code_version, fault_point, writable_folder
 from wgps.policy.policy import save_policy
-from wgps.workers import default_workers, learner_threads
-
-DEFAULT_CONFIG = "configs/mdgps_cylinder.toml"
+from wgps.scene.parts import expand_objects
 
 
 def _toml(d: dict, prefix: str = "") -> str:
@@ -81,10 +63,10 @@ def code_segments(rows: list[dict], current: str) -> str:
 
 
 def plot_metrics(rows: list[dict], path: Path) -> None:
-    import matplotlib
+    import matplotlib  # deferred: matplotlib (1 s with pyplot) loads only to draw
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred: as above
 
     it = [r["iteration"] for r in rows]
     panels = [
@@ -141,8 +123,8 @@ class RunFolder:
         if not snapshot.is_file():
             raise WgpsError(f"{out} holds a checkpoint.pkl but no config.json: not a run folder, use another --out")
         try:
-            old = to_dict(from_snapshot(WorldConfig, json.loads(snapshot.read_text())))
-        except (OSError, ValueError, WgpsError):
+            old = to_dict(from_snapshot(WorldConfig, json.loads(snapshot.read_text()), f"the run in {out}"))
+        except (OSError, ValueError):
             old = None
         if old is None or _without_iterations(old) != _without_iterations(cfg_dict):
             raise WgpsError(
@@ -192,7 +174,8 @@ class RunFolder:
         """metrics.csv and metrics.png from the rows; a failure is a warning (the checkpoint holds the rows)."""
         try:
             buf = io.StringIO()
-            w = csv.DictWriter(buf, fieldnames=list(rows[-1]))
+            # Every row's columns: rows saved by an older version may hold one this version dropped.
+            w = csv.DictWriter(buf, fieldnames=list(dict.fromkeys(k for row in rows for k in row)), restval="")
             w.writeheader()
             w.writerows(rows)
             atomic_write(self.out / "metrics.csv", buf.getvalue())
@@ -218,8 +201,10 @@ def make_algorithm(cfg: WorldConfig, progress: bool = True, pool=None):
     setup_seconds: dict = {}
     t0 = time.perf_counter()
     if cfg.algorithm.mode == "mdgps":
+        # deferred: torch and the vision net load only for MDGPS
         import torch
 
+        # deferred: as above
         from wgps.mdgps import MDGPSAlgorithm
         from wgps.policy.vision import pretrained_vision
 
@@ -231,6 +216,7 @@ def make_algorithm(cfg: WorldConfig, progress: bool = True, pool=None):
         )
         algo = MDGPSAlgorithm(cfg, vision=vision, progress=progress, pool=pool)
     else:
+        # deferred: the algorithm (Warp, Newton) loads when a run starts, not with RunFolder or code_segments
         from wgps.algorithm import TrajOptAlgorithm
 
         algo = TrajOptAlgorithm(cfg, progress=progress, pool=pool)
@@ -247,11 +233,13 @@ def run_training(
     stop_after: int | None = None,
     workers: int = 1,
     ray_address: str = "",
+    log_to_driver: bool = True,
 ) -> dict | None:
     """Train ``cfg`` into the run folder ``out`` (resuming its checkpoint if ``resume``), sampling,
-    grasping and linearising on ``workers`` workers (:class:`wgps.workers.Pool`); the result (also
-    written to ``out/result.json``), or None when stopped early by ``stop_after`` iterations."""
-    from wgps.scene.parts import expand_objects
+    grasping and linearising on ``workers`` workers (:class:`wgps.workers.Pool`, ``log_to_driver``: its
+    actors' output on this console); the result (also written to ``out/result.json``), or None when
+    stopped early by ``stop_after`` iterations."""
+    # deferred: as for the algorithm
     from wgps.workers import Pool
 
     expand_objects(cfg.algorithm.objects)  # a wrong name fails before the run folder and the vision net
@@ -259,7 +247,7 @@ def run_training(
     folder = RunFolder(out)
     checkpoint = folder.start(cfg_dict, resume)
     code = code_version()  # of this process: a resumed run may span several
-    pool = Pool(cfg, workers, ray_address)
+    pool = Pool(cfg, workers, ray_address, log_to_driver=log_to_driver)
     try:
         return _train(cfg, cfg_dict, out, folder, checkpoint, code, pool, name, config_path, stop_after)
     finally:
@@ -267,8 +255,8 @@ def run_training(
 
 
 def _train(cfg, cfg_dict, out, folder, checkpoint, code, pool, name, config_path, stop_after) -> dict | None:
-    from tqdm import tqdm
 
+    # deferred: pxr loads with the run (the stage camera of policy.pt)
     from wgps.scene.stage import load_task
 
     algo, setup_seconds = make_algorithm(cfg, pool=pool)
@@ -345,56 +333,7 @@ def _train(cfg, cfg_dict, out, folder, checkpoint, code, pool, name, config_path
     return result
 
 
-@cli_main
-def main(argv: list[str] | None = None) -> int:
-    argv, overrides = split_cli_overrides(sys.argv[1:] if argv is None else argv)
-    p = argparse.ArgumentParser(
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="config keys (set in the TOML file or override any with --section.key VALUE):\n\n" + config_help(),
-    )
-    p.add_argument("--config", default=DEFAULT_CONFIG, help=f"TOML config (default {DEFAULT_CONFIG})")
-    p.add_argument("--dynamics", choices=list(KINDS), default=None, help="shorthand for --dynamics.kind")
-    p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<config name>[_<dynamics>])")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last complete iteration")
-    p.add_argument("--seed", default=None, help="the config's top-level seed (placements, noise, vision data set)")
-    p.add_argument(
-        "--workers",
-        type=int,
-        default=default_workers(),
-        help="processes that sample, grasp and linearise (Ray actors; 1: in this process; the results are "
-        f"the same for any number); default one per core ({default_workers()})",
-    )
-    p.add_argument(
-        "--ray-address",
-        default="",
-        help="join the Ray cluster at this address (`ray start --head` prints it) instead of starting a local Ray",
-    )
-    p.add_argument(
-        "--stop-after", type=int, default=None, help=argparse.SUPPRESS
-    )  # tests: simulate a kill after N iterations
-    args = p.parse_args(argv)
-    if args.dynamics:
-        overrides.append(f"dynamics.kind={args.dynamics}")
-    if args.seed is not None:
-        overrides.append(f"seed={args.seed}")
-    cfg = load_config(WorldConfig, args.config, overrides)
-    default_kind = DynamicsConfig().kind
-    name = Path(args.config).stem + (
-        "" if cfg.dynamics.kind == default_kind else "_" + cfg.dynamics.kind.replace("+", "_")
-    )
-    run_training(
-        cfg,
-        args.out or Path("runs") / name,
-        args.resume,
-        name=name,
-        config_path=args.config,
-        stop_after=args.stop_after,
-        workers=args.workers,
-        ray_address=args.ray_address,
-    )
-    return 0
+if __name__ == "__main__":  # python -m wgps.train: the same as wgps train
+    from wgps.cli import alias
 
-
-if __name__ == "__main__":
-    sys.exit(main())
+    alias("train")

@@ -4,7 +4,7 @@ The learner (:class:`wgps.algorithm.Algorithm`) cuts each iteration into :class:
 object: its placements, the controller (or policy) that acts, the believed-pose errors, the seed of
 the action noise and the dynamics models' state. A job is data, so any :class:`Worker` runs it and
 returns the same numbers: the samples, the grasp outcomes, and per condition what the C-step needs
-(:func:`wgps.algorithm.condition_info`) with the dynamics models' new state. A worker builds the
+(:func:`wgps.rollout.condition_info`) with the dynamics models' new state. A worker builds the
 World of an object the first time it gets one of its jobs and keeps it.
 
 :class:`Pool` runs a list of jobs: with ``workers = 1`` in this process, one after another (as
@@ -20,16 +20,16 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from wgps.config import with_object
 from wgps.controller import Controller
+from wgps.cost import GraspCost
+from wgps.dynamics import dynamics_class, make_dynamics
 from wgps.errors import WgpsError
-
-if TYPE_CHECKING:
-    from wgps.evaluate.trials import TrialResult
+from wgps.rollout import TrialResult, condition_info, run_trials
+from wgps.world import World
 
 
 @dataclass
@@ -80,12 +80,10 @@ class Worker:
     """Runs jobs of any object of ``cfg`` (a WorldConfig; ``scene.object`` is replaced per job)."""
 
     def __init__(self, cfg, torch_threads: int | None = None, stdout_to_stderr: bool = False):
-        from wgps.cost import GraspCost
-
         if stdout_to_stderr:  # an actor's prints (Warp's banner, notes) reach the driver's stderr, not its output
             os.dup2(2, 1)
         if torch_threads:
-            import torch
+            import torch  # deferred: torch loads in a worker only to set an actor's threads
 
             torch.set_num_threads(torch_threads)
         self.cfg = cfg
@@ -99,8 +97,6 @@ class Worker:
 
     def world(self, name: str, num_worlds: int):
         """The World of object ``name`` with ``num_worlds`` worlds (built once, replicated to other sizes)."""
-        from wgps.world import World
-
         w = self._worlds.get(name)
         if w is None:
             w = World(with_object(self.cfg, name), num_worlds=num_worlds)
@@ -112,8 +108,6 @@ class Worker:
     def dynamics(self, name: str, m: int, state: dict):
         """Condition ``m``'s dynamics model in ``state`` (empty: as built); one per object where the kind
         keeps nothing between fits."""
-        from wgps.dynamics import dynamics_class, make_dynamics
-
         shared = dynamics_class(self.cfg.dynamics.kind).shared
         key = name if shared else (name, m)
         if key not in self._dynamics or not (shared or state):
@@ -131,9 +125,6 @@ class Worker:
             return JobResult(None, {}, {}, 0.0, error=exc)
 
     def _run(self, job: Job) -> JobResult:
-        from wgps.algorithm import condition_info
-        from wgps.evaluate.trials import run_trials
-
         world = self.world(job.name, len(job.placements))
         world.set_object_colours(job.colours)
         trials = run_trials(
@@ -163,7 +154,9 @@ class Worker:
 class Pool:
     """Runs jobs on ``workers`` workers: this process alone (1), or Ray actors (see the module docstring)."""
 
-    def __init__(self, cfg, workers: int = 1, ray_address: str = ""):
+    def __init__(self, cfg, workers: int = 1, ray_address: str = "", log_to_driver: bool = True):
+        """``log_to_driver``: the actors' output (prefixed by Ray) reaches this process's console; off, it
+        stays in Ray's log files (the commands keep it off without ``--verbose``)."""
         if workers < 1:
             raise WgpsError(f"--workers must be at least 1, got {workers}")
         self.workers = workers
@@ -174,21 +167,26 @@ class Pool:
         if workers == 1 and not ray_address:
             self.local = Worker(cfg)
             return
-        self._cfg, self._address = cfg, ray_address
+        self._cfg, self._address, self._log_to_driver = cfg, ray_address, log_to_driver
 
     def _start(self) -> None:
         """Start (or join) Ray and the actors: on the first jobs, so that a mistake the learner finds
         first (a config, a mesh) ends the run before Ray starts."""
         try:
-            import ray
+            import ray  # deferred: Ray (1 s) loads only for more than one worker
         except ImportError:
             raise WgpsError("--workers > 1 and --ray-address need Ray: pip install 'ray>=2.60'") from None
         if not ray.is_initialized():
             try:
                 if self._address:
-                    ray.init(address=self._address, logging_level="warning")
+                    ray.init(address=self._address, logging_level="warning", log_to_driver=self._log_to_driver)
                 else:
-                    ray.init(num_cpus=self.workers, include_dashboard=False, logging_level="warning")
+                    ray.init(
+                        num_cpus=self.workers,
+                        include_dashboard=False,
+                        logging_level="warning",
+                        log_to_driver=self._log_to_driver,
+                    )
             except (ConnectionError, RuntimeError, ValueError) as exc:
                 where = f"the Ray cluster at {self._address}" if self._address else "a local Ray"
                 raise WgpsError(f"could not start or join {where}: {exc}") from None
@@ -215,7 +213,7 @@ class Pool:
             return [self.local.run(job) for job in jobs]
         if not self._actors:
             self._start()
-        import ray
+        import ray  # deferred: as in _start
 
         refs = []
         for job, a in zip(jobs, self._assign(jobs)):
@@ -232,24 +230,9 @@ class Pool:
     def close(self) -> None:
         """Stop the actors and leave Ray (a local Ray this process started ends with it)."""
         if self._actors:
-            import ray
+            import ray  # deferred: as in _start
 
             for a in self._actors:
                 ray.kill(a)
             self._actors = []
             ray.shutdown()
-
-
-def default_workers() -> int:
-    """One worker per core of this machine."""
-    return max(1, os.cpu_count() or 1)
-
-
-def learner_threads() -> int:
-    """Torch threads for the learner's process: ``OMP_NUM_THREADS`` where the user set it (two jobs at
-    once on a small machine: 1 each), else one per core. Two processes with a thread per core each on 2
-    cores pre-trained the vision net 3.5x slower each than one alone (48 against 14 s per epoch)."""
-    try:
-        return max(1, int(os.environ.get("OMP_NUM_THREADS", "")))
-    except ValueError:
-        return default_workers()

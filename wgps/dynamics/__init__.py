@@ -5,6 +5,8 @@
 
 from __future__ import annotations
 
+import importlib
+
 from wgps.dynamics.base import Dynamics, DynamicsError, LinearDynamics
 
 #: ``dynamics.kind`` -> (module, class) of its implementation.
@@ -17,8 +19,6 @@ KINDS = {
 
 def dynamics_class(kind: str) -> type[Dynamics]:
     """The implementation of ``dynamics.kind = kind`` (imported on demand: the analytic one needs Warp)."""
-    import importlib
-
     if kind not in KINDS:
         raise DynamicsError(f"unknown dynamics kind {kind!r}: expected one of {', '.join(KINDS)}")
     module, name = KINDS[kind]

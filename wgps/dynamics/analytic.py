@@ -8,7 +8,7 @@ end-effector rows (chain rule: the eef points and their velocities are functions
 joint state).
 
 Featherstone keeps its mass-matrix buffers on the solver instance and each substep overwrites
-them, which corrupts gradients over several substeps (STACK_NOTES): the tape uses one solver
+them, which corrupts gradients over several substeps (measured; docs/world.md): the tape uses one solver
 instance per substep. Contacts are detected once at the start of the control step (outside the
 tape) and then act through the contact force, so gradients flow through penetration depth with
 the contact frame frozen.

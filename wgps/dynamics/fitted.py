@@ -194,6 +194,7 @@ class AnalyticFittedDynamics(Dynamics):
 
     @classmethod
     def build(cls, cfg, world, horizon: int) -> AnalyticFittedDynamics:
+        # deferred: the analytic model needs Warp and the World; the fitted kind alone runs without them
         from wgps.dynamics.analytic import AnalyticDynamics
 
         d = cfg.dynamics

@@ -1,5 +1,5 @@
-import sys
+"""``python -m wgps.evaluate``: the same as ``wgps evaluate``."""
 
-from wgps.evaluate.cli import main
+from wgps.cli import alias
 
-sys.exit(main())
+alias("evaluate")

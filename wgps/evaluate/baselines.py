@@ -32,7 +32,7 @@ class OpenLoopPlanner(Controller):
         self.q_ref = None  # [W, T, 7] the path, planned in begin()
 
     def begin(self, world) -> None:
-        from wgps.ik import solve_tool_ik
+        from wgps.ik import solve_tool_ik  # deferred: Newton loads at the first plan, not when a command starts
 
         q0, T = world.initial_q, world.cfg.sim.horizon
         goals = np.stack([g.tool_pose for g in world.grasps])  # [W, 4, 4]

@@ -101,6 +101,7 @@ class ObjectTrials:
 
     def job(self, controller, pose_error=None, recorder_path=None, colours=None):
         """The :class:`~wgps.workers.Job` that measures a cell: the trials act noise-free, so its seed is unused."""
+        # deferred: workers loads Warp and Newton; reports and the table commands read cells without them
         from wgps.workers import Job
 
         W = len(self.conditions)

@@ -65,30 +65,36 @@ def write_success_table(rows: list[dict], out: Path) -> str:
 
 
 def _heatmap(grid: np.ndarray, policies: list[str], objects: list[str], path: Path) -> None:
-    import matplotlib
+    import matplotlib  # deferred: matplotlib (1 s with pyplot) loads only to draw
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred: as above
 
-    fig, ax = plt.subplots(figsize=(1.6 * len(objects) + 2.5, 0.6 * len(policies) + 1.5))
-    im = ax.imshow(np.nan_to_num(grid, nan=-0.1), vmin=0.0, vmax=1.0, cmap="viridis")
+    # Cells about 1.1 x 0.45 inch: the canvas follows the table, not a fixed figure size.
+    fig, ax = plt.subplots(figsize=(1.1 * len(objects) + 3.0, 0.45 * len(policies) + 1.4))
+    cmap = plt.get_cmap("viridis")
+    im = ax.imshow(np.nan_to_num(grid, nan=0.0), vmin=0.0, vmax=1.0, cmap=cmap, aspect="auto")
     ax.set_xticks(range(len(objects)), objects, rotation=30, ha="right")
     ax.set_yticks(range(len(policies)), policies)
     for i in range(len(policies)):
         for j in range(len(objects)):
-            ax.text(j, i, "n/a" if np.isnan(grid[i, j]) else f"{grid[i, j]:.0%}", ha="center", va="center", color="w")
-    fig.colorbar(im, ax=ax, label="grasp success")
+            v = grid[i, j]
+            r, g, b, _ = cmap(0.0 if np.isnan(v) else v)
+            # Dark text on the bright end of the map (yellow), white on the dark end.
+            colour = "black" if 0.299 * r + 0.587 * g + 0.114 * b > 0.5 else "white"
+            ax.text(j, i, "n/a" if np.isnan(v) else f"{v:.0%}", ha="center", va="center", color=colour)
+    fig.colorbar(im, ax=ax, label="grasp success", fraction=0.04, pad=0.02)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
 
 
 def write_robustness(rows: list[dict], out: Path) -> str:
     """robustness.csv/.md/.png (a panel per object) from rows {object, variant, offset_m, successes, trials}."""
-    import matplotlib
+    import matplotlib  # deferred: matplotlib (1 s with pyplot) loads only to draw
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred: as above
 
     with open(out / "robustness.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -163,39 +169,31 @@ DIAGNOSTICS = (
 )
 
 
-#: Column of the vision head's error on the grasp (:meth:`GaussianPolicy.points_errors`), where a policy has one.
-POINTS_TITLE = "head's grasp error [cm]"
-
-
 def write_diagnostics(rows: list[dict], robust: list[dict], out: Path) -> str:
     """trials.csv (every trial of every cell) and diagnostics.md (per cell: the failure reasons and the
     mean diagnostics) from the success and robustness rows' ``per_trial`` lists; returns the table."""
     cells = [(r["policy"], r["object"], None, r.get("per_trial") or []) for r in rows]
     cells += [(r["variant"], r["object"], r["offset_m"], r["per_trial"]) for r in robust]
-    keys = ["success", "reason"] + [k for k, _ in DIAGNOSTICS] + ["pushed_cm", "slip_mm", "points_cm"]
+    keys = ["success", "reason"] + [k for k, _ in DIAGNOSTICS] + ["pushed_cm", "slip_mm"]
     with open(out / "trials.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["variant", "object", "pose_error_m", "trial", *keys])
         for variant, obj, offset, trials in cells:
             for i, t in enumerate(trials):
                 w.writerow([variant, obj, "" if offset is None else offset, i, *(t[k] for k in keys)])
-    head = ["variant", "object", "pose error", *REASONS, *(title for _, title in DIAGNOSTICS), POINTS_TITLE]
+    head = ["variant", "object", "pose error", *REASONS, *(title for _, title in DIAGNOSTICS)]
     lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
     for variant, obj, offset, trials in cells:
         if not trials:
             continue
         counts = [sum(t["reason"] == reason for t in trials) for reason in REASONS]
         means = [f"{np.mean([t[k] for t in trials]):.1f}" for k, _ in DIAGNOSTICS]
-        points = [t["points_cm"] for t in trials if t["points_cm"] != ""]
-        means.append(f"{np.mean(points):.1f}" if points else "")
         where = "" if offset is None else f"{100 * offset:.0f} cm"
         lines.append(f"| {variant} | {obj} | {where} | " + " | ".join(map(str, counts + means)) + " |")
     table = "\n".join(lines)
     (out / "diagnostics.md").write_text(
         "Why trials failed, per cell (counts of each outcome), and the mean final eef error, offset of the grasp\n"
         "centre from the true object's grasp at the episode's end (horizontal, its parts along the fingers'\n"
-        "closing direction and square to it, and height) and object lift; for a policy with the vision\n"
-        "head (policy.vision_points, sighted), that head's mean error on the grasping posture's points over the\n"
-        "episode. Every trial: trials.csv.\n\n" + table + "\n"
+        "closing direction and square to it, and height) and object lift. Every trial: trials.csv.\n\n" + table + "\n"
     )
     return table

@@ -2,7 +2,7 @@
 
 The routine after an episode is never differentiated, so it may run on a solver other than the
 episode's. Featherstone's regularised friction has no stiction: a held part creeps at about W / kf
-and small or light parts fall out (STACK_NOTES). MuJoCo's soft-constraint contacts (elliptic cones,
+and small or light parts fall out (docs/world.md). MuJoCo's soft-constraint contacts (elliptic cones,
 torsional friction, several contact points per pair) hold a part without creep, at 8 substeps where
 Featherstone needs 64.
 
@@ -16,7 +16,10 @@ and [COM velocity, angular velocity] in the world frame to MuJoCo's [position, q
 
 from __future__ import annotations
 
+import mujoco
+import newton
 import numpy as np
+from newton.solvers import SolverMuJoCo
 
 from wgps.errors import WgpsError
 from wgps.transforms import matrix_from_quat
@@ -31,22 +34,16 @@ _CONDIM = 4
 
 
 class MujocoGraspRoutine:
-    """The grasp routine of a :class:`~wgps.world.World`'s worlds on MuJoCo.
+    """The grasp routine of a :class:`~wgps.world.stepper.Stepper`'s worlds on MuJoCo.
 
     Args:
-        world: the World whose model is converted (its first world is the template; every world of a
+        world: the stepper (a World) whose model is converted (its first world is the template; every world of a
             World holds the same task).
         substeps: physics substeps per control step.
         timeconst: contact time constant [s] (MuJoCo's solref; at least two substeps, which the config checks).
     """
 
     def __init__(self, world, substeps: int, timeconst: float):
-        try:
-            import mujoco
-            from newton.solvers import SolverMuJoCo
-        except ImportError as exc:  # pragma: no cover - mujoco is a dependency
-            raise WgpsError(f"grasp.solver = 'mujoco' needs the mujoco package ({exc})") from None
-        self._mj = mujoco
         dt = world.dt / substeps
         solver = SolverMuJoCo(
             world.model,
@@ -88,8 +85,8 @@ class MujocoGraspRoutine:
                 self._hinges.append((int(m.jnt_qposadr[j]), int(m.jnt_dofadr[j]), int(q_start[nj]), int(qd_start[nj])))
             else:
                 raise WgpsError(f"the MuJoCo grasp routine does not map joint type {m.jnt_type[j]}")
-        self._nq = world._nq
-        self._nqd = world._nqd
+        self._nq = world.coords_per_world
+        self._nqd = world.dofs_per_world
         self._com = world.model.body_com.numpy()[obj_body].astype(np.float64)
         # Actuators (one per joint) in the order of the World's arm and finger coordinates.
         mj_joint_of_coord = {int(q_start[mj_joint[j]]): j for j in range(m.njnt)}
@@ -118,7 +115,6 @@ class MujocoGraspRoutine:
 
     def load(self, world) -> None:
         """Every world's state from the World's Newton state."""
-        mj = self._mj
         q = world.state_0.joint_q.numpy().astype(np.float64)
         qd = world.state_0.joint_qd.numpy().astype(np.float64)
         qa, va, qn, vn = self._free
@@ -135,25 +131,22 @@ class MujocoGraspRoutine:
             d.qvel[va : va + 3] = v_com - np.cross(omega, rot @ self._com)
             d.qvel[va + 3 : va + 6] = rot.T @ omega
             d.qacc_warmstart[:] = 0.0
-            mj.mj_forward(self.model, d)
+            mujoco.mj_forward(self.model, d)
 
     def step(self, arm_targets: np.ndarray) -> None:
         """One control step of every world towards ``arm_targets: [W, 7]`` [rad]."""
-        mj = self._mj
         for w, d in enumerate(self.data):
             d.ctrl[self._arm_act] = arm_targets[w]
             for _ in range(self.substeps):
                 # The arm's bias forces (gravity, Coriolis) of the last substep compensated, as g(q) is in
                 # the episode (body_gravcomp would need a recompiled model).
                 d.qfrc_applied[self._arm_dof] = d.qfrc_bias[self._arm_dof]
-                mj.mj_step(self.model, d)
+                mujoco.mj_step(self.model, d)
             if not np.isfinite(d.qpos).all():
                 raise WgpsError(f"the MuJoCo grasp routine diverged in world {w}")
 
     def store(self, world) -> None:
         """The World's Newton state (both buffers, body poses by forward kinematics) from every world."""
-        import newton
-
         q = world.state_0.joint_q.numpy()
         qd = world.state_0.joint_qd.numpy()
         qa, va, qn, vn = self._free

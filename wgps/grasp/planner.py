@@ -73,19 +73,19 @@ def _horizontal(v: np.ndarray) -> np.ndarray | None:
     return h / n if n > 1e-6 else None
 
 
-def _closing_and_width(fit: PrimitiveFit, R: np.ndarray, free: np.ndarray) -> tuple[np.ndarray, float, float]:
+def _closing_and_width(fit: PrimitiveFit, R: np.ndarray) -> tuple[np.ndarray, float, float]:
     """Closing direction (horizontal, world), object width across it and the primitive's half height [m];
-    ``free``: the closing direction where the primitive leaves it free."""
+    :data:`PREFERRED_CLOSING` where the primitive leaves it free."""
     if fit.kind == "sphere":
         r = fit.size["radius"]
-        return free.copy(), 2.0 * r, r
+        return PREFERRED_CLOSING.copy(), 2.0 * r, r
     if fit.kind == "cylinder":
         r, h = fit.size["radius"], fit.size["height"]
         axis = R[:, 2]
         half_height = 0.5 * h * abs(axis[2]) + r * math.sqrt(max(0.0, 1.0 - axis[2] ** 2))
         across = _horizontal(np.cross(axis, [0.0, 0.0, 1.0]))
         if abs(axis[2]) > math.cos(math.radians(UPRIGHT_TILT_DEG)) or across is None:
-            return free.copy(), 2.0 * r, half_height
+            return PREFERRED_CLOSING.copy(), 2.0 * r, half_height
         return across, 2.0 * r, half_height
     extents = np.asarray(fit.size["extents"])
     up = int(np.argmax(np.abs(R[2, :])))
@@ -103,17 +103,11 @@ def plan_grasp(
     object_pose: np.ndarray,
     table_top_z: float,
     gripper: GripperGeometry,
-    free_closing: np.ndarray | None = None,
 ) -> GraspPosture:
-    """Top-down grasp of ``mesh`` (object frame) placed at ``object_pose`` ([4, 4], world), on its best primitive.
-
-    ``free_closing``: horizontal unit closing direction [3] for a primitive that leaves it free (a sphere, an
-    upright cylinder); default :data:`PREFERRED_CLOSING`.
-    """
+    """Top-down grasp of ``mesh`` (object frame) placed at ``object_pose`` ([4, 4], world), on its best primitive."""
     fit = best_primitive(mesh)
     P = object_pose @ fit.pose
-    free = PREFERRED_CLOSING if free_closing is None else np.asarray(free_closing, dtype=np.float64)
-    closing, width, half_height = _closing_and_width(fit, P[:3, :3], free)
+    closing, width, half_height = _closing_and_width(fit, P[:3, :3])
     if width > gripper.max_opening - JAW_MARGIN:
         raise GraspError(
             f"object is too large for the gripper: its {fit.kind} is {width * 100:.1f} cm across the jaw, "

@@ -1,12 +1,10 @@
-"""The study's networks (PAPER.md): 3 conv layers x 32 filters -> spatial softmax feature points.
+"""The paper's networks: 3 conv layers x 32 filters -> spatial softmax feature points.
 
 - :class:`VisionNet` (pre-training): image -> feature points -> fully connected -> ELU output
   predicting the gripper's and the object's 3 points each (18 numbers).
 - :class:`PolicyNet`: image -> feature points (64 = 2 x 32), concatenated with the robot state
   (q, qdot: 14) and the grasping-posture terms (eef point errors and velocities: 18) -> 2 fully
-  connected layers of 40 units -> 7 joint torques; optionally plus a linear map of the state alone,
-  and optionally the pre-trained vision head's estimate of the grasping posture's 3 points against the
-  believed posture's (9 numbers).
+  connected layers of 40 units -> 7 joint torques.
 """
 
 from __future__ import annotations
@@ -16,9 +14,6 @@ from torch import nn
 
 N_FILTERS = 32
 N_FEATURES = 2 * N_FILTERS
-#: [m] per unit of the vision correction the policy sees (the vision net's object points minus the believed
-#: posture's): a 2 cm pose error reads as 1, the size of the normalised state's terms.
-CORRECTION_SCALE = 0.02
 
 
 class SpatialSoftmax(nn.Module):
@@ -94,92 +89,36 @@ class VisionNet(nn.Module):
 
 
 class PolicyNet(nn.Module):
-    """image + robot state (14) + grasping-posture terms (18) -> 2 x 40 FC -> 7 torques [N m].
+    """image + robot state (14) + grasping-posture terms (18) -> 2 x 40 FC -> 7 torques [N m]."""
 
-    ``linear_skip`` adds a linear map of the (normalised) state alone to the torques, zero at the start:
-    the controllers it imitates are linear in the state (u = K x + k), so the posture terms can steer
-    the arm without passing the layers where the image's features enter.
-
-    ``vision_points`` keeps the pre-trained vision net's head (:meth:`load_vision`, frozen) on the feature
-    points and gives the FC layers its estimate of the grasping posture's 3 points minus the believed
-    posture's ones (``believed`` [B, 9] [m], what the eef terms are measured against), in units of
-    :data:`CORRECTION_SCALE`: how far the image says the planner's target is off, as 9 numbers. The head
-    reads the policy's own feature points: where the S-step trains the conv layers, its gradient reaches
-    them through the frozen head, and its estimate moves with them (held-out object points 1.26 -> 1.74 cm).
-    The head on a frozen copy of the pre-trained conv layers instead grasped worse (results/vision_points).
-    ``points_trained`` (PolicyConfig.vision_points_train_head) lets the S-step train the head on the samples'
-    true points; the FC layers then read its estimate detached, so only that loss trains it.
-    """
-
-    def __init__(
-        self,
-        image_size: int = 150,
-        state_dim: int = 32,
-        hidden: int = 40,
-        action_dim: int = 7,
-        linear_skip: bool = False,
-        vision_points: bool = False,
-        points_trained: bool = False,
-    ):
+    def __init__(self, image_size: int = 150, state_dim: int = 32, hidden: int = 40, action_dim: int = 7):
         super().__init__()
         self.encoder = ConvEncoder(image_size)
-        self.points: nn.Sequential | None = None
-        self.points_trained = vision_points and points_trained
-        if vision_points:
-            self.points = points_head().requires_grad_(self.points_trained)
-            self.register_buffer("points_mean", torch.zeros(18))
-            self.register_buffer("points_std", torch.ones(18))
         self.fc = nn.Sequential(
-            nn.Linear(N_FEATURES + state_dim + (9 if vision_points else 0), hidden),
+            nn.Linear(N_FEATURES + state_dim, hidden),
             nn.ReLU(),
             nn.Linear(hidden, hidden),
             nn.ReLU(),
             nn.Linear(hidden, action_dim),
         )
-        self.skip: nn.Linear | None = None
-        if linear_skip:
-            self.skip = nn.Linear(state_dim, action_dim)
-            nn.init.zeros_(self.skip.weight)
-            nn.init.zeros_(self.skip.bias)
         self.register_buffer("obs_mean", torch.zeros(state_dim))
         self.register_buffer("obs_std", torch.ones(state_dim))
 
     def load_vision(self, vision: VisionNet) -> None:
-        """Start from the pre-trained vision net: its conv layers, and its head where ``vision_points``."""
+        """Start from the pre-trained vision net's conv layers."""
         self.encoder.load_state_dict(vision.encoder.state_dict())
-        if self.points is not None:
-            self.points.load_state_dict(vision.head.state_dict())
-            self.points_mean.copy_(vision.label_mean)
-            self.points_std.copy_(vision.label_std)
 
-    def forward(self, image: torch.Tensor, state: torch.Tensor, believed: torch.Tensor | None = None) -> torch.Tensor:
-        return self.forward_features(self.encoder(image), state, believed)
+    def forward(self, image: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        return self.forward_features(self.encoder(image), state)
 
-    def forward_features(
-        self, features: torch.Tensor, state: torch.Tensor, believed: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        """The layers after the conv layers, on their feature points [B, 64] (precomputed when frozen);
-        ``believed`` [B, 9] [m]: the believed grasping posture's points (needed with ``vision_points``)."""
+    def forward_features(self, features: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """The layers after the conv layers, on their feature points [B, 64] (precomputed when frozen)."""
         s = (state - self.obs_mean) / self.obs_std
-        inputs = [features, s]
-        if self.points is not None:
-            if believed is None:
-                raise ValueError("a policy with vision_points needs the believed grasping posture's points")
-            estimate = self.object_points(features)
-            if self.points_trained:  # an estimate of the points only: the torques' loss does not train it
-                estimate = estimate.detach()
-            inputs.append((estimate - believed) / CORRECTION_SCALE)
-        u = self.fc(torch.cat(inputs, dim=-1))
-        return u if self.skip is None else u + self.skip(s)
-
-    def object_points(self, features: torch.Tensor) -> torch.Tensor:
-        """The vision head's estimate [B, 9] [m] of the grasping posture's 3 points from feature points [B, 64]
-        (a net with ``vision_points``)."""
-        return (self.points(features) * self.points_std + self.points_mean)[:, 9:]
+        return self.fc(torch.cat([features, s], dim=-1))
 
     def head_parameters(self) -> list[nn.Parameter]:
         """The parameters after the conv layers (what a frozen-conv S-step trains)."""
-        return [*self.fc.parameters(), *([] if self.skip is None else self.skip.parameters())]
+        return list(self.fc.parameters())
 
 
 def images_to_tensor(images) -> torch.Tensor:

@@ -16,13 +16,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from wgps.config import PolicyConfig, WorldConfig
+from wgps.config import ConfigError, PolicyConfig, WorldConfig, from_snapshot
 from wgps.controller import Controller
 from wgps.errors import WgpsError
 from wgps.files import atomic_write
-from wgps.policy.networks import CORRECTION_SCALE, PolicyNet, images_to_tensor
+from wgps.policy.networks import PolicyNet, images_to_tensor
 from wgps.policy.sstep import precision_weighted_loss
-from wgps.samples import Samples
 
 #: Images per forward pass when evaluating many (keeps the conv activations' memory bounded).
 CHUNK = 128
@@ -43,8 +42,6 @@ class GaussianPolicy(Controller):
         """The camera view it was trained on (``policy.pt``'s); None: not recorded."""
         self._acted_on: torch.Tensor | None = None
         """[W, 64] the feature points of the latest :meth:`act`'s images."""
-        self._believed: np.ndarray | None = None
-        """[W, 9] the believed grasping posture's points [m] of the episode :meth:`begin` started."""
 
     # -- acting -----------------------------------------------------------------------------
 
@@ -55,53 +52,25 @@ class GaussianPolicy(Controller):
                 [self.net.encoder(images_to_tensor(images[i : i + CHUNK])) for i in range(0, len(images), CHUNK)]
             )
 
-    def mean_actions(
-        self,
-        images: np.ndarray,
-        x: np.ndarray,
-        features: torch.Tensor | None = None,
-        believed: np.ndarray | None = None,
-    ) -> np.ndarray:
+    def mean_actions(self, images: np.ndarray, x: np.ndarray, features: torch.Tensor | None = None) -> np.ndarray:
         """Mean torques [B, 7] for images [B, H, W, 3] and states x [B, 32]; ``features``: the images'
-        feature points if already computed (:meth:`features`); ``believed`` [B, 9]: the believed grasping
-        posture's points [m] (read only by a net with ``vision_points``)."""
+        feature points if already computed (:meth:`features`)."""
         with torch.no_grad():
             state = torch.as_tensor(x, dtype=torch.float32)
-            u = self.net.forward_features(
-                self.features(images) if features is None else features, state, as_tensor(believed)
-            )
+            u = self.net.forward_features(self.features(images) if features is None else features, state)
         return u.double().numpy()
-
-    def begin(self, world) -> None:
-        self._believed = world.believed_target_points.reshape(world.num_worlds, 9)
 
     def act(
         self, x: np.ndarray, t: int, noise: np.ndarray | None = None, image: np.ndarray | None = None
     ) -> np.ndarray:
         self._acted_on = self.features(image)
-        u = self.mean_actions(image, x, self._acted_on, self._believed)
+        u = self.mean_actions(image, x, self._acted_on)
         if noise is not None:
             u = u + noise * np.sqrt(self.var)
         return u
 
     def last_features(self) -> np.ndarray | None:
         return None if self._acted_on is None else self._acted_on.numpy()
-
-    def points_errors(self, samples: Samples, every: int = 10) -> np.ndarray | None:
-        """[N] the vision head's mean error [cm] on each sample's true grasping posture's 3 points, over every
-        ``every``-th time step, from the feature points this policy acted on (or computes from the images);
-        None for a net without the head (``vision_points``) or samples without their true points. The points
-        are the posture at the sample's start: an object the arm pushed has moved from them."""
-        if self.net.points is None or samples.targets is None:
-            return None
-        if samples.obs_features is not None:
-            features = torch.from_numpy(samples.obs_features[:, ::every].reshape(-1, samples.obs_features.shape[2]))
-        else:
-            images = samples.obs_image[:, ::every]  # [N, T / every, H, W, 3]
-            features = self.features(images.reshape(-1, *images.shape[2:]))
-        with torch.no_grad():
-            estimate = self.net.object_points(features).numpy().reshape(samples.N, -1, 3, 3)
-        return 100 * np.linalg.norm(estimate - samples.targets.reshape(-1, 1, 3, 3), axis=-1).mean(axis=(1, 2))
 
     # -- the S-step -----------------------------------------------------------------------
 
@@ -115,9 +84,6 @@ class GaussianPolicy(Controller):
         train_conv: bool,
         rng: np.random.Generator,
         features: torch.Tensor | None = None,
-        current_precision: np.ndarray | None = None,
-        believed: np.ndarray | None = None,
-        targets: np.ndarray | None = None,
     ) -> list[float]:
         """Precision-weighted regression of the mean action onto the controllers' mean actions.
 
@@ -126,13 +92,7 @@ class GaussianPolicy(Controller):
             actions there [N m]; precision: [B, 7, 7] the controllers' inverse action covariances.
             train_conv: train the whole network (else the conv layers stay frozen and their
             feature points are computed once, or taken from ``features`` [B, 64]).
-            current_precision: [n, 7, 7] the current controllers' precisions, which set the policy's
-            variance; None: ``precision`` (the regression may also hold older iterations' targets).
-            believed: [B, 9] the believed grasping posture's points [m] (read with ``vision_points``).
-            targets: [B, 9] the true grasping posture's points [m]: the vision head's estimate is held to them
-            with weight ``cfg.vision_points_anchor`` where the conv layers train, and in every S-step where the
-            head trains too (``cfg.vision_points_train_head``; see PolicyConfig).
-        Returns the loss of every Adam step (the precision-weighted regression's, without the anchor).
+        Returns the loss of every Adam step.
         """
         net = self.net
         if not self.normalised:
@@ -144,18 +104,9 @@ class GaussianPolicy(Controller):
         prc = torch.as_tensor(precision / scale, dtype=torch.float32)
         target = torch.as_tensor(u_target, dtype=torch.float32)
         state = torch.as_tensor(x, dtype=torch.float32)
-        believed_t = as_tensor(believed)
-        anchor = cfg.vision_points_anchor if net.points is not None and (train_conv or net.points_trained) else 0.0
-        if anchor > 0 and targets is None:
-            raise ValueError("policy.vision_points_anchor needs the true grasping posture's points")
-        targets_t = as_tensor(targets) if anchor > 0 else None
         params = [{"params": net.head_parameters()}]
-        if anchor > 0 and net.points_trained:
-            params.append({"params": list(net.points.parameters())})
         if train_conv:
-            # Adam moves every weight by about lr per step whatever its gradient: at lr 1e-3 three S-steps
-            # changed the pre-trained conv weights by 27-68% of their size.
-            params.insert(0, {"params": list(net.encoder.parameters()), "lr": cfg.lr * cfg.conv_lr_scale})
+            params.insert(0, {"params": list(net.encoder.parameters())})
         opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         if train_conv:
             features = None
@@ -166,19 +117,14 @@ class GaussianPolicy(Controller):
         for _ in range(steps):
             idx = rng.integers(0, len(x), min(cfg.batch_size, len(x)))
             f = net.encoder(images_to_tensor(images[idx])) if train_conv else features[idx]
-            anchored = 0.0
-            if targets_t is not None:  # on every feature point: the head reads them all
-                anchored = anchor * ((net.object_points(f) - targets_t[idx]) / CORRECTION_SCALE).pow(2).mean()
-            if cfg.feature_dropout > 0:
-                f = drop_feature_points(f, cfg.feature_dropout, rng)
-            pred = net.forward_features(f, state[idx], None if believed_t is None else believed_t[idx])
+            pred = net.forward_features(f, state[idx])
             loss = precision_weighted_loss(pred, target[idx], prc[idx])
             opt.zero_grad()
-            (loss + anchored).backward()
+            loss.backward()
             opt.step()
             losses.append(float(loss.detach()))
         # GPS: the policy's variance is the inverse of the mean precision's diagonal.
-        self.var = 1.0 / np.diag((precision if current_precision is None else current_precision).mean(axis=0))
+        self.var = 1.0 / np.diag(precision.mean(axis=0))
         return losses
 
     def state_dict(self) -> dict:
@@ -194,41 +140,9 @@ class GaussianPolicy(Controller):
         self.normalised = s["normalised"]
 
 
-def as_tensor(a: np.ndarray | None) -> torch.Tensor | None:
-    return None if a is None else torch.as_tensor(a, dtype=torch.float32)
-
-
-def drop_feature_points(features: torch.Tensor, p: float, rng: np.random.Generator) -> torch.Tensor:
-    """Feature points [B, 64] (x, y of 32 points) with each point, in each row with probability ``p``,
-    replaced by its mean over the batch: a dropped point says nothing about this image, and the kept
-    ones keep their scale, so the net acting on every point needs no rescaling (unlike zeroing, which
-    would put the point at the image's centre)."""
-    B, n = features.shape
-    drop = torch.as_tensor(rng.random((B, n // 2)) < p).repeat_interleave(2, dim=1)
-    return torch.where(drop, features.mean(dim=0, keepdim=True).expand(B, n), features)
-
-
-def mean_policy(states: list[dict], image_height: int) -> GaussianPolicy:
-    """A policy with the mean weights of ``states`` (:meth:`GaussianPolicy.state_dict`, oldest first) and the
-    last one's variance and observation normalisation."""
-    nets = [s["net"] for s in states]
-    mean = {k: torch.stack([n[k] for n in nets]).mean(0) if v.is_floating_point() else v for k, v in nets[-1].items()}
-    policy = GaussianPolicy(
-        PolicyNet(image_height, linear_skip="skip.weight" in mean, vision_points="points_mean" in mean)
-    )
-    policy.load_state_dict({**states[-1], "net": mean})
-    return policy
-
-
 def policy_net(cfg: WorldConfig) -> PolicyNet:
-    """A new :class:`PolicyNet` of the shape ``cfg.policy`` asks for."""
-    p = cfg.policy
-    return PolicyNet(
-        cfg.camera.height,
-        linear_skip=p.linear_skip,
-        vision_points=p.vision_points,
-        points_trained=p.vision_points_train_head,
-    )
+    """A new :class:`PolicyNet` for ``cfg``'s camera image."""
+    return PolicyNet(cfg.camera.height)
 
 
 # -- policy.pt ---------------------------------------------------------------------------------
@@ -266,14 +180,12 @@ def camera_mismatch(trained: dict | None, stage_view: dict) -> str | None:
 
 def load_policy(path: Path) -> tuple[GaussianPolicy, WorldConfig]:
     """(policy, the config it was trained with) from a ``policy.pt`` or the run folder holding one."""
-    from wgps.config import ConfigError, from_snapshot
-
     path = policy_file(path)
     if not path.is_file():
-        raise WgpsError(f"no trained policy at {path} (train one with python -m wgps.train)")
+        raise WgpsError(f"no trained policy at {path} (train one with wgps train)")
     try:
         saved = torch.load(path, map_location="cpu", weights_only=False)
-        cfg = from_snapshot(WorldConfig, saved["config"])
+        cfg = from_snapshot(WorldConfig, saved["config"], f"policy {path} (code {saved.get('code', 'unknown')})")
         policy = GaussianPolicy(policy_net(cfg))
         policy.load_state_dict(saved["policy"])
         policy.camera = saved.get("camera")

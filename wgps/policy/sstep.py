@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from wgps.controller import LinearGaussianController
 
@@ -19,8 +20,6 @@ def precision_weighted_loss(pred, target, precision):
     """mean over [N] of (pred - target)^T precision (pred - target).
 
     pred, target: [N, dU]; precision: [N, dU, dU] (torch tensors)."""
-    import torch
-
     diff = pred - target
     return torch.einsum("ni,nij,nj->n", diff, precision, diff).mean()
 

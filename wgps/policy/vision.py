@@ -1,14 +1,13 @@
 """Vision pre-training: a rendered dataset of primitive shapes with the arm at random or reaching, and the net.
 
-    python -m wgps.policy.vision [--config configs/world.toml] [--images 3000] [--epochs 40]
-                                 [--out runs/vision] [--conv1-init PATH] [--seed S]   (or --vision.KEY VALUE)
+    wgps vision [--config configs/world.toml] [--images 3000] [--epochs 40]
+                [--out runs/vision] [--conv1-init PATH] [--seed S]   (or --vision.KEY VALUE)
 
 The dataset: each image shows one object of ``vision.objects`` (by default the three catalogue
 primitives and the generated primitives of varied size, ``parts-primitives``, the images split
 evenly between them) at a random placement on the table, and the arm either at a random
 configuration near its initial pose or, like the policy's own images, part of the way from there
-to the object's grasping posture (:data:`REACH_FRACTION` of the images), and in a share of the
-images (``vision.random_colours``) the object in a random colour; the label is the gripper's
+to the object's grasping posture (:data:`REACH_FRACTION` of the images); the label is the gripper's
 3 points and the object's 3 grasp-posture points in the world [m] (as the state encodes them); with
 ``vision.mask_unseen`` the points outside the image (mostly the gripper's) take no part in training.
 It is written once as .npz shards under ``<vision.dir>/dataset_<hash>`` and reused; so is the
@@ -21,23 +20,27 @@ be downloaded here, so the layer starts random unless ``--conv1-init`` names a f
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
 import io
 import itertools
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
+import torch
+from tqdm import tqdm
 
-from wgps.config import WorldConfig, load_config, split_cli_overrides, with_object
-from wgps.errors import WgpsError, cli_main
+from wgps.config import WorldConfig, resolve_path, to_dict, with_object
+from wgps.errors import WgpsError
 from wgps.files import atomic_write
+from wgps.ik import solve_tool_ik
+from wgps.policy.networks import VisionNet, images_to_tensor
 from wgps.scene.parts import expand_objects
+from wgps.scene.stage import load_task
+from wgps.world import World, random_conditions
 
 #: Half-ranges [rad] of the random arm configurations around the initial pose.
 ARM_SPREAD = np.array([0.25, 0.2, 0.25, 0.3, 0.3, 0.3, 1.0])
@@ -57,8 +60,6 @@ def generate_dataset(
 ) -> list[Path]:
     """Render ``n_images`` labelled images of ``cfg.vision.objects`` into .npz shards (one per object and
     batch); returns the shards."""
-    from wgps.ik import solve_tool_ik
-    from wgps.world import World, random_colours, random_conditions
 
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
@@ -67,7 +68,6 @@ def generate_dataset(
     shards = []
     bar = None
     if progress:
-        from tqdm import tqdm
 
         bar = tqdm(total=n_images, desc="rendering dataset", unit="img")
     for i, (name, count) in enumerate(zip(objects, per_object)):
@@ -91,8 +91,6 @@ def generate_dataset(
                 q = np.where(reach[:, None], q_reach, q)
             q = np.clip(q, lo, hi)
             world.set_arm(q)
-            if cfg.vision.random_colours > 0:
-                world.set_object_colours(random_colours(W, cfg.vision.random_colours, rng))
             images = world.render()[:n]
             labels = np.concatenate(
                 [world.points_at(world.hand_poses()).reshape(W, 9), world.target_points.reshape(W, 9)], axis=1
@@ -154,7 +152,6 @@ def shard_object(name: str) -> str:
 
 
 def load_conv1(net, path: Path) -> None:
-    import torch
 
     if not path.is_file():
         raise WgpsError(f"--conv1-init file not found: {path}")
@@ -201,9 +198,7 @@ def train_vision(
     ``finger_swap`` lets the loss take each triple's finger points in either order (see
     :data:`FINGER_SWAP`); the ``*_swap_cm`` errors are measured so, the others in the label's order.
     """
-    import torch
 
-    from wgps.policy.networks import VisionNet, images_to_tensor
 
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -236,7 +231,6 @@ def train_vision(
     losses = []
     epochs_iter = range(epochs)
     if progress:
-        from tqdm import tqdm
 
         epochs_iter = tqdm(epochs_iter, desc="vision pre-training", unit="epoch")
     for _ in epochs_iter:
@@ -282,7 +276,6 @@ def label_points_in_view(cfg: WorldConfig, labels: np.ndarray, camera=None) -> n
     """[N, 6] bool: which of the 6 points of each label [N, 18] lie inside the image of ``camera`` (a
     :class:`~wgps.scene.stage.CameraSpec`; default: the stage's, read from ``cfg.scene``)."""
     if camera is None:
-        from wgps.scene.stage import load_task
 
         camera = load_task(cfg.scene).camera
     return camera.in_view(labels.reshape(len(labels), 6, 3), cfg.camera.width / cfg.camera.height)
@@ -290,7 +283,6 @@ def label_points_in_view(cfg: WorldConfig, labels: np.ndarray, camera=None) -> n
 
 def bf16_native() -> bool:
     """Whether this CPU runs bfloat16 natively (AMX or AVX512-BF16); elsewhere it is emulated, and slower."""
-    import torch
 
     try:
         return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
@@ -304,7 +296,6 @@ def _key(*parts) -> str:
 
 def dataset_dir(cfg: WorldConfig) -> Path:
     """``<vision.dir>/dataset_<hash>``: the hash of every setting that makes the dataset's images and labels."""
-    from wgps.config import resolve_path, to_dict
 
     v = cfg.vision
     root = resolve_path(v.dir)
@@ -317,10 +308,6 @@ def dataset_dir(cfg: WorldConfig) -> Path:
     }
     scene["sim"].pop("graph_capture")  # how the substeps are launched changes no number
     dataset = (v.images, scene, ARM_SPREAD.tolist(), PLACE_SPREAD, v.objects, REACH_FRACTION, REACH_NOISE)
-    if v.random_colours > 0:  # the datasets made before random colours keep their names
-        dataset += (("random_colours", v.random_colours),)
-    if cfg.grasp.free_closing != "preferred":  # its labels' object points turn with the grasp
-        dataset += (("free_closing", cfg.grasp.free_closing),)
     return root / f"dataset_{_key(*dataset)}"
 
 
@@ -330,9 +317,7 @@ def pretrained_vision(cfg: WorldConfig, progress: bool = True):
     Both are kept under ``cfg.vision.dir``, named by a hash of the settings that make them, so
     every training set of a study reuses them. Returns (net, metrics, seconds spent now).
     """
-    import torch
 
-    from wgps.policy.networks import VisionNet
 
     v = cfg.vision
     data_dir = dataset_dir(cfg)
@@ -385,12 +370,9 @@ def check_objects(
     """The net's error on freshly rendered images of each of ``objects`` in its own colour (parts it may
     never have seen), one row per object: mean gripper and object point errors (over the points in the
     image when ``vision.mask_unseen``) and the object's grasp centre error in the table plane [cm]."""
-    import torch
 
-    from wgps.policy.networks import images_to_tensor
-    from wgps.scene.stage import load_task
 
-    ccfg = dataclasses.replace(cfg, vision=dataclasses.replace(cfg.vision, objects=objects, random_colours=0))
+    ccfg = dataclasses.replace(cfg, vision=dataclasses.replace(cfg.vision, objects=objects))
     # Another seed than the training set's: other placements and arm configurations.
     shards = generate_dataset(ccfg, images * len(expand_objects(objects)), out, seed=cfg.seed + 1, progress=progress)
     # One read of the stage for every object's images: they share the camera.
@@ -421,72 +403,7 @@ def check_objects(
     return rows
 
 
-@cli_main
-def main(argv: list[str] | None = None) -> int:
-    argv, overrides = split_cli_overrides(sys.argv[1:] if argv is None else argv)
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--config", default="configs/world.toml")
-    p.add_argument("--images", type=int, default=None, help="dataset size (vision.images)")
-    p.add_argument("--epochs", type=int, default=None, help="training epochs (vision.epochs)")
-    p.add_argument("--out", type=Path, default=None, help="dataset and net folder (vision.dir)")
-    p.add_argument("--conv1-init", type=Path, default=None, help="first-layer weights file (vision.conv1_init)")
-    p.add_argument("--seed", default=None, help="seed of the dataset and the training, as wgps.train's")
-    p.add_argument(
-        "--check",
-        default="",
-        help="then measure the net on new images of these objects (names, mesh paths, part sets), e.g. "
-        "duck,nut,mechanical_part or your own part",
-    )
-    p.add_argument("--check-images", type=int, default=50, help="images per checked object")
-    args = p.parse_args(argv)
-    for flag, key in (
-        (args.images, "images"),
-        (args.epochs, "epochs"),
-        (args.out, "dir"),
-        (args.conv1_init, "conv1_init"),
-    ):
-        if flag is not None:
-            overrides.append(f"vision.{key}={flag}")
-    import torch
+if __name__ == "__main__":  # python -m wgps.policy.vision: the same as wgps vision
+    from wgps.cli import alias
 
-    from wgps.workers import learner_threads
-
-    torch.set_num_threads(learner_threads())
-    if args.seed is not None:
-        overrides.append(f"seed={args.seed}")
-    cfg = load_config(WorldConfig, args.config, overrides)
-    net, metrics, seconds = pretrained_vision(cfg)
-    every = metrics.get("test_gripper_error_all_cm")
-    print(
-        f"vision net: held-out error gripper {metrics['test_gripper_error_cm']:.2f} cm"
-        + (f" (points in the image; {every:.2f} cm over all)" if every is not None else "")
-        + f", object "
-        f"{metrics['test_object_error_cm']:.2f} cm"
-        + (
-            f" ({metrics['test_object_error_swap_cm']:.2f} cm taking the finger points in either order) "
-            if "test_object_error_swap_cm" in metrics
-            else " "
-        )
-        + f"({metrics['images']} images; dataset {seconds['dataset']:.0f} s, training "
-        f"{metrics['train_seconds']:.0f} s); kept in {cfg.vision.dir}"
-    )
-    if args.check:
-        import tempfile
-
-        with tempfile.TemporaryDirectory() as tmp:
-            rows = check_objects(net, cfg, args.check.split(","), args.check_images, Path(tmp))
-        print(
-            "| object | images | gripper error [cm] | object error [cm] | object error, either finger order [cm] "
-            "| object centre, table plane [cm] |"
-        )
-        print("|---|---|---|---|---|---|")
-        for r in rows:
-            print(
-                f"| {r['object']} | {r['images']} | {r['gripper_error_cm']:.2f} | {r['object_error_cm']:.2f} "
-                f"| {r['object_error_swap_cm']:.2f} | {r['object_centre_xy_cm']:.2f} |"
-            )
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    alias("vision")

@@ -1,6 +1,6 @@
-"""Writing an object USD file in the object-file convention (see ``tools/make_objects.py``): the
+"""Writing an object USD file in the object-file convention (see ``wgps scenes objects``): the
 ``/Object`` rigid body with its mass, description and physics material, and its ``/Object/geom``
-collider. Used by ``tools/make_objects.py`` (the catalogue) and :mod:`wgps.scene.parts` (generated parts).
+collider. Used by ``wgps scenes`` (the catalogue) and :mod:`wgps.scene.parts_gen` (generated parts).
 """
 
 from __future__ import annotations

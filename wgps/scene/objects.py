@@ -204,7 +204,7 @@ def shorten(text: str, limit: int = 200) -> str:
 
 def open_usd_layer(path: Path, error: type[WgpsError], what: str = "USD file"):
     """Open (parse) a USD layer; a parse error raises ``error`` naming the file, line and column."""
-    from pxr import Sdf
+    from pxr import Sdf  # deferred: pxr loads to read a USD file; the catalogue stays light
 
     try:
         # A layer already open is re-read: the file may have changed since.
@@ -242,7 +242,7 @@ def resolve_object(spec: str, scale: float = 1.0, mass: float = 0.1) -> tuple[st
 
 def read_mesh_file(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """Raw vertices [N, 3] and triangles [F, 3] of a mesh file, before any processing."""
-    import trimesh
+    import trimesh  # deferred: trimesh (1 s) loads to read a mesh; the catalogue stays light
 
     try:
         mesh = trimesh.load(str(path), force="mesh", process=False)
@@ -307,10 +307,11 @@ def check_mesh(vertices: np.ndarray, faces: np.ndarray, scale: float, what: str)
 def mesh_layer(path: Path, scale: float, mass: float):
     """An in-memory USD layer holding a mesh file as a rigid object, in the object-file convention.
 
-    The convention (see tools/make_objects.py): defaultPrim /Object with RigidBodyAPI and MassAPI,
+    The convention (see ``wgps scenes objects``): defaultPrim /Object with RigidBodyAPI and MassAPI,
     frame at the bottom centre of the bounding box, a collider child with a convex-hull approximation.
     The mesh is checked (:func:`check_mesh`) before any geometry processing.
     """
+    # deferred: trimesh (1 s) and pxr load to read a mesh; the catalogue stays light
     import trimesh
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
 

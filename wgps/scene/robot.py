@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import site
+import sys
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -55,9 +57,6 @@ def find_package_urdf(uri: str) -> Path:
     roots = []
     if spec is not None and spec.origin:
         roots.append(Path(spec.origin).parent.parent)
-    import site
-    import sys
-
     roots += [Path(p) for p in site.getsitepackages() + [site.getusersitepackages()] + sys.path]
     rel = uri[len(ROBOT_URI_SCHEME) :]
     for root in roots:
@@ -90,7 +89,7 @@ class GripperGeometry:
     """Finger actuator force limit [N]."""
     pad_tilt: float = 0.0
     """Inward tilt of each finger [rad] (a V-jaw): the squeeze then also pushes a round object up,
-    which Featherstone's purely viscous friction cannot do on its own (see STACK_NOTES)."""
+    which Featherstone's purely viscous friction cannot do on its own (docs/world.md)."""
 
     @property
     def tip_inset(self) -> float:
