@@ -7,6 +7,7 @@ import json
 import math
 import subprocess
 import sys
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from conftest import make_world
 
 from wgps.config import PROJECT_ROOT, WorldConfig, load_config
 from wgps.controller import Controller
+from wgps.evaluate import cache as cells
 from wgps.evaluate.cache import BLANKED, GIVEN_POSE, CellCache, ObjectTrials
 from wgps.evaluate.reports import wilson
 
@@ -177,6 +179,10 @@ def _key(cfg=None, name="policy", digest="abc", offset=None, settings=None, obj=
     cfg = cfg or load_config(WorldConfig)
     if obj is not None:
         cfg = load_config(WorldConfig, None, [f"scene.object={obj}"])
+    return _cell_key(cfg, name, digest, offset, settings, recoloured)
+
+
+def _cell_key(cfg, name="policy", digest="abc", offset=None, settings=None, recoloured=False):
     cache = _SpyCache()
     trials = ObjectTrials(cfg, np.zeros((2, 3)), cache, settings or {"trials": 2, "seed": 0})
     key = trials.cell_key(name, digest, offset, recoloured)
@@ -215,6 +221,124 @@ def test_an_edited_mesh_file_is_measured_again(tmp_path):
     assert _key(obj=str(mesh)) == before
     trimesh.creation.box(extents=(0.03, 0.04, 0.06)).export(mesh)  # same path, another object
     assert _key(obj=str(mesh)) != before
+
+
+def test_the_code_version_keys_a_cell(monkeypatch):
+    base = _key(obj="cylinder")
+    monkeypatch.setattr(cells, "code_version", lambda: "0000000")
+    other = _key(obj="cylinder")
+    monkeypatch.setattr(cells, "code_version", lambda: "0000000-dirty")
+    dirty = _key(obj="cylinder")
+    assert len({base, other, dirty}) == 3
+    monkeypatch.undo()
+    assert _key(obj="cylinder") == base
+
+
+@pytest.mark.parametrize("library", ["warp-lang", "newton", "mujoco", "torch"])
+def test_each_library_version_keys_a_cell(monkeypatch, library):
+    """warp, newton, mujoco and torch: another installed version of any one measures every cell again."""
+    assert cells.library_versions()[library] == metadata.version(library)
+    base = _key(obj="cylinder")
+    real = metadata.version
+    monkeypatch.setattr(cells.metadata, "version", lambda name: "0.0.1" if name == library else real(name))
+    assert cells.library_versions()[library] == "0.0.1"
+    assert _key(obj="cylinder") != base
+    monkeypatch.undo()
+    assert _key(obj="cylinder") == base
+
+
+def test_a_missing_library_keys_as_not_installed(monkeypatch):
+    def version(name):
+        raise metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(cells.metadata, "version", version)
+    assert set(cells.library_versions().values()) == {"not installed"}
+
+
+def test_a_catalogue_object_is_keyed_by_its_files_content(monkeypatch, tmp_path):
+    """``cylinder`` is the content of scenes/objects/cylinder.usda, not its name: an edited file (same name,
+    same path) is measured again, the same bytes give the same key."""
+    for f in cells.objects.OBJECTS_DIR.glob("*.usda"):
+        (tmp_path / f.name).write_bytes(f.read_bytes())
+    monkeypatch.setattr(cells.objects, "OBJECTS_DIR", tmp_path)
+    cylinder = tmp_path / "cylinder.usda"
+    text = cylinder.read_text()
+    assert cells.object_files("cylinder") == [cylinder]
+    base = _key(obj="cylinder")
+    assert _key(obj="cylinder") == base
+    cylinder.write_text(text.replace("float physics:mass = 0.1", "float physics:mass = 0.2"))
+    heavier = _key(obj="cylinder")
+    assert heavier != base
+    cylinder.write_text(text)
+    assert _key(obj="cylinder") == base
+    # by content, not by path: the catalogue name and the file's path are the same object
+    assert cells.object_digest("cylinder") == cells.object_digest(str(cylinder))
+
+
+def test_a_part_of_a_set_and_what_a_usd_file_references_are_keyed_by_content(tmp_path):
+    from wgps.scene.parts import expand_objects
+
+    part = Path(expand_objects(["parts-test"])[0])
+    assert cells.object_files(str(part)) == [part]
+    copy = tmp_path / part.name
+    copy.write_bytes(part.read_bytes())
+    assert cells.object_digest(str(copy)) == cells.object_digest(str(part))  # the content, not the path
+    base = _key(obj=str(copy))
+    copy.write_bytes(part.read_bytes().replace(b"physics:mass = ", b"physics:mass = 1"))
+    assert copy.read_bytes() != part.read_bytes() and _key(obj=str(copy)) != base
+    # a USD object file that references another layer: an edit of the referenced layer is another object
+    inner = tmp_path / "inner.usda"
+    inner.write_text('#usda 1.0\n\ndef Xform "Object"\n{\n    float physics:mass = 0.1\n}\n')
+    outer = tmp_path / "outer.usda"
+    outer.write_text(
+        '#usda 1.0\n(\n    defaultPrim = "Object"\n)\n\n'
+        'def "Object" (\n    prepend references = @./inner.usda@\n)\n{\n}\n'
+    )
+    before = cells.object_digest(str(outer))
+    inner.write_text(inner.read_text().replace("0.1", "0.3"))
+    assert cells.object_digest(str(outer)) != before
+
+
+def test_the_stage_file_is_keyed_by_content(tmp_path):
+    stage = tmp_path / "task.usda"
+    text = (PROJECT_ROOT / "scenes" / "task.usda").read_text()
+    stage.write_text(text)
+    cfg = load_config(WorldConfig, None, [f"scene.stage={stage}", "scene.object=cylinder"])
+    base = _cell_key(cfg)
+    assert _cell_key(cfg) == base
+    stage.write_text(text + "\n")
+    assert _cell_key(cfg) != base
+
+
+def test_a_policy_file_is_keyed_by_its_content(tmp_path):
+    """A cell's variant digest is the policy file's content (wgps evaluate: file_digest(policy.pt))."""
+    a, b = tmp_path / "a.pt", tmp_path / "b.pt"
+    a.write_bytes(b"weights 1")
+    b.write_bytes(b"weights 1")
+    base = _key(digest=cells.file_digest(a))
+    assert _key(digest=cells.file_digest(b)) == base  # a copy elsewhere is the same policy
+    b.write_bytes(b"weights 2")
+    assert _key(digest=cells.file_digest(b)) != base
+
+
+def test_an_old_cells_file_is_read_and_its_cells_measured_again(tmp_path):
+    """A cells.json written under the key before the stage, the object's content and the library
+    versions entered it loads as it is; its cell matches no key now, so the cell is measured again, and
+    the old cell stays in the file beside the new one."""
+    cfg = load_config(WorldConfig, None, ["scene.object=cylinder"])
+    settings = {"trials": 2, "seed": 0}
+    old_key = cells._digest(
+        (cells._world_digest(cfg), "cylinder", settings, cells.code_version()), "abc", "as seen", None
+    )
+    path = tmp_path / "cells.json"
+    path.write_text(json.dumps({old_key: {"variant": "policy", "trials": [_trial(True)] * 2}}))
+    store = CellCache(path)
+    assert store.get(old_key) == [_trial(True)] * 2  # readable
+    trials = ObjectTrials(cfg, np.zeros((2, 3)), store, settings)
+    key = trials.cell_key("policy", "abc", None)
+    assert key != old_key and trials.cached(key) is None
+    trials.store(key, "policy", None, [_trial(False, "missed")] * 2)
+    assert set(json.loads(path.read_text())) == {old_key, key}
 
 
 # -- trials -------------------------------------------------------------------------------------------
@@ -262,6 +386,7 @@ def test_a_job_draws_its_objects_in_its_colours_and_the_next_in_their_own():
 
 def test_trials_judge_a_reached_grasp_a_success_and_a_missed_one_a_failure():
     from wgps.evaluate.baselines import OpenLoopPlanner
+    from wgps.grasp.routine import judge
     from wgps.rollout import run_trials
     from wgps.trajopt import TrajOptConfig, init_controller
 
@@ -273,6 +398,10 @@ def test_trials_judge_a_reached_grasp_a_success_and_a_missed_one_a_failure():
     assert result.success.tolist() == [True, False], result.outcome
     assert result.samples.grasp_success.tolist() == [True, False]
     assert result.outcome.lift[0] > world.cfg.grasp.min_lift > abs(result.outcome.lift[1])
+    # the routine's verdict is judge()'s on its own measurements (test_judge.py tests judge() itself)
+    out, g = result.outcome, world.cfg.grasp
+    success, reason = judge(out.lift, out.offset, out.closed_offset, out.pushed, g.min_lift, g.max_offset)
+    assert success.tolist() == out.success.tolist() and reason.tolist() == out.reason.tolist()
     summary = result.summary()
     assert summary["grasp_success"] == 0.5 and summary["rollouts"] == 2
     # measured: 1.3 cm at the planned posture, 16 cm where the hold left the gripper

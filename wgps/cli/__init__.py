@@ -24,6 +24,7 @@ import ast
 import difflib
 import importlib
 import importlib.util
+import os
 import sys
 from pathlib import Path
 
@@ -169,6 +170,18 @@ def quiet_warp() -> None:
 
     wp.config.quiet = True
     wp.config.log_level = wp.LOG_WARNING
+    # Warp's native library writes its CUDA-driver warning on a machine without a GPU straight to file
+    # descriptor 2, past Python's streams: initialise with it pointed at /dev/null. Initialisation errors
+    # still raise.
+    sys.stderr.flush()
+    saved, devnull = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        wp.init()
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
 
 
 def main(argv: list[str] | None = None) -> int:

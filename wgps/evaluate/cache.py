@@ -1,22 +1,39 @@
 """Measured evaluation cells, kept by what their outcome depends on, so an evaluation resumes and grows.
 
 A cell is one controller variant on one object at one pose error, with its per-trial outcomes. Its key
-is a digest of the variant (a policy file's content, or the baseline's name), the world sections of
-the config, the object (a mesh file's content), the trial settings, the pose error and the code
-version (a changed world, planner or judgement never reuses a cell): conditions
-and pose errors are drawn from the seed and the policies act noise-free, so a cell is deterministic.
+is a digest of (:meth:`ObjectTrials.cell_key`):
+
+- the variant: a policy file's content (or the baseline's name), its image control, the colours;
+- ``world``: the world sections of the config (``scene``, ``sim``, ``gripper``, ``grasp``, ``camera``),
+  the object's name or path among them;
+- ``stage``: the content of the stage's USD file and of the layers it references (:func:`usd_digest`);
+- ``object``: the content of the file(s) the object resolves to (:func:`object_digest`): a catalogue
+  name (``cylinder``) its ``scenes/objects`` file, a generated part (``parts-test`` expands to paths) or
+  a USD file that file and the layers it references, a mesh file its bytes (and a glTF's buffers);
+- ``trials``: the trial settings (count, seed, spread) and the pose error;
+- ``code``: the code version (:func:`~wgps.files.code_version`), and ``libraries``: the versions of the
+  simulator's and the learner's libraries (:data:`LIBRARIES`):
+
+a changed world, object file, planner, judgement or library never reuses a cell. Conditions and pose
+errors are drawn from the seed and the policies act noise-free, so a cell is deterministic.
+
+Old ``cells.json`` files stay readable: a cell is found by its key alone, so a cell written under an
+older key (before the stage, object content and library versions were part of it) simply matches no
+key asked for now and is measured again; it stays in the file beside the new one.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 
-from wgps.config import WorldConfig, to_dict
+from wgps.config import WorldConfig, resolve_path, to_dict
 from wgps.files import atomic_write, code_version
+from wgps.scene import objects
 
 #: Suffix of a variant's name whose image is blanked (part of the cell key).
 BLANKED = "(image blanked)"
@@ -24,6 +41,9 @@ BLANKED = "(image blanked)"
 GIVEN_POSE = "(image at given pose)"
 #: Suffix of an object's column whose object is drawn in random colours (``--random-colours``).
 RECOLOURED = "(random colours)"
+#: The distributions whose versions are part of a cell's key: the simulator (warp-lang, newton), the
+#: grasp routine's solver (mujoco, and mujoco-warp, which newton's SolverMuJoCo imports) and the learner.
+LIBRARIES = ("warp-lang", "newton", "mujoco", "mujoco-warp", "torch")
 
 
 class CellCache:
@@ -69,9 +89,77 @@ def _world_digest(cfg: WorldConfig) -> str:
     return _digest({k: d[k] for k in ("scene", "sim", "gripper", "grasp", "camera")})
 
 
-def _object_digest(obj: str) -> str:
-    path = Path(obj)
-    return file_digest(path) if path.is_file() else obj
+def library_versions() -> dict[str, str]:
+    """The installed version of each of :data:`LIBRARIES` (``importlib.metadata``), "not installed" if absent."""
+    out = {}
+    for name in LIBRARIES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def _usd_dependencies(path: Path) -> tuple[list[Path], list[str]]:
+    """The files of the layers and assets a USD file references, recursively (``path`` itself not among
+    them), and the references that resolve to no file."""
+    from pxr import UsdUtils  # deferred: pxr loads to follow a USD file's references; reports never need it
+
+    try:
+        layers, assets, unresolved = UsdUtils.ComputeAllDependencies(str(path))
+    except Exception:  # noqa: BLE001 -- pxr raises Tf.ErrorException; an unreadable file keys by its bytes
+        return [], []
+    files = {Path(f).resolve() for f in [*(layer.realPath for layer in layers), *assets] if f}
+    files.discard(path.resolve())
+    return sorted(f for f in files if f.is_file()), sorted(str(u) for u in unresolved)
+
+
+def _gltf_buffers(path: Path) -> list[Path]:
+    """The external buffer files a glTF file's geometry lives in."""
+    try:
+        buffers = json.loads(path.read_text()).get("buffers", [])
+        uris = [b.get("uri", "") for b in buffers if isinstance(b, dict)]
+    except (OSError, ValueError, AttributeError):
+        return []
+    return sorted(path.parent / u for u in uris if isinstance(u, str) and u and not u.startswith("data:"))
+
+
+def usd_digest(path: Path) -> str:
+    """Digest of a USD file's content and of the files it references (layers, assets) by content, so that
+    neither moving a file nor its absolute path enters the key; a reference to no file by its text."""
+    dependencies, unresolved = _usd_dependencies(path)
+    return _digest(path.read_bytes(), sorted(file_digest(f) for f in dependencies), unresolved)
+
+
+def object_files(spec: str) -> list[Path]:
+    """The file(s) the object ``spec`` resolves to as :func:`~wgps.scene.objects.resolve_object` resolves
+    it: a catalogue name to its ``scenes/objects`` file, else a path (absolute, relative to the working
+    directory, or to the project root). Empty where ``spec`` names no file."""
+    if spec in objects.catalogue():
+        return [objects.OBJECTS_DIR / f"{spec}.usda"]
+    path = resolve_path(spec) if spec else None
+    return [path] if path is not None and path.is_file() else []
+
+
+def object_digest(spec: str) -> str:
+    """What the object ``spec`` is, by content (:func:`object_files`): a USD file's :func:`usd_digest`, a
+    mesh file's bytes (a glTF's with its buffers'); ``spec`` itself where it names no file (the stage's
+    own object, keyed with the stage, or a name that fails before any trial)."""
+    files = object_files(spec)
+    if not files:
+        return spec
+    path = files[0]
+    suffix = path.suffix.lower()
+    if suffix in objects.USD_SUFFIXES:
+        return usd_digest(path)
+    buffers = [b for b in _gltf_buffers(path) if b.is_file()] if suffix == ".gltf" else []
+    return _digest(path.read_bytes(), [file_digest(b) for b in buffers])
+
+
+def _stage_digest(cfg: WorldConfig) -> str:
+    """The stage's USD file and what it references (its own object among them), by content."""
+    path = resolve_path(cfg.scene.stage)
+    return usd_digest(path) if path.is_file() else cfg.scene.stage
 
 
 def image_control(variant: str) -> str:
@@ -85,8 +173,16 @@ class ObjectTrials:
     def __init__(self, cfg: WorldConfig, conditions: np.ndarray, cache: CellCache, trial_settings: dict):
         self.cfg, self.conditions, self.cache = cfg, conditions, cache
         self.trial_settings = trial_settings
-        # The code is part of the key: a changed world, planner or judgement must not reuse old cells.
-        self.key = (_world_digest(cfg), _object_digest(cfg.scene.object), trial_settings, code_version())
+        # The code and the libraries are part of the key: a changed world, planner or judgement, or another
+        # simulator, must not reuse old cells. (A key of another shape matches no old cell: measured again.)
+        self.key = {
+            "world": _world_digest(cfg),
+            "stage": _stage_digest(cfg),
+            "object": object_digest(cfg.scene.object),
+            "trials": trial_settings,
+            "code": code_version(),
+            "libraries": library_versions(),
+        }
 
     def cell_key(self, name: str, digest: str, offset: float | None, recoloured: bool = False) -> str:
         """The key of variant ``name`` (``digest`` says what it is) at pose error ``offset``, the object in

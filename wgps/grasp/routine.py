@@ -54,6 +54,38 @@ class GraspOutcome:
     the table) or "dropped on return" (between the fingers when closed, out of them at the end)."""
 
 
+def judge(
+    lift: np.ndarray,
+    offset: np.ndarray,
+    closed_offset: np.ndarray,
+    pushed: np.ndarray,
+    min_lift: float,
+    max_offset: float,
+    pushed_away: float = PUSHED_AWAY,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The grasp routine's judgement of W worlds from what it measured (the fields of :class:`GraspOutcome`
+    of the same names, [m]): success [W] bool and reason [W] (str objects).
+
+    Held: the object's lowest point more than ``min_lift`` above the table and its centre less than
+    ``max_offset`` from the grasp centre at the end. Otherwise, if its centre was within ``max_offset``
+    once the fingers closed, "slipped" (still within it at the end, but not lifted clear) or "dropped on
+    return" (out of it at the end); if not, "pushed away" (it moved more than ``pushed_away`` on the
+    table before the fingers closed) or "missed".
+    """
+    success = (lift > min_lift) & (offset < max_offset)
+    in_hand = closed_offset < max_offset
+    reason = np.where(
+        success,
+        "held",
+        np.where(
+            in_hand,
+            np.where(offset < max_offset, "slipped", "dropped on return"),
+            np.where(pushed > pushed_away, "pushed away", "missed"),
+        ),
+    )
+    return success, reason.astype(object)
+
+
 def _cosine_blend(ramp_steps: int, total_steps: int) -> np.ndarray:
     """[total_steps, 1, 1] blend weights rising from 0 to 1 over ``ramp_steps`` (a cosine), then held at 1."""
     s = np.minimum(1.0, np.arange(1, total_steps + 1) / ramp_steps)
@@ -127,18 +159,8 @@ class GraspRoutine:
         lift = self._object_bottom() - s.task.table_top_z
         offset = np.linalg.norm(held_1, axis=1)
         slip = np.linalg.norm(held_1 - held_0, axis=1)
-        success = (lift > cfg.min_lift) & (offset < cfg.max_offset)
         closed_offset = np.linalg.norm(held_0, axis=1)
-        in_hand = closed_offset < cfg.max_offset
-        reason = np.where(
-            success,
-            "held",
-            np.where(
-                in_hand,
-                np.where(offset < cfg.max_offset, "slipped", "dropped on return"),
-                np.where(pushed > PUSHED_AWAY, "pushed away", "missed"),
-            ),
-        )
+        success, reason = judge(lift, offset, closed_offset, pushed, cfg.min_lift, cfg.max_offset, PUSHED_AWAY)
         s.episode_gains()
         return GraspOutcome(
             success=success,
@@ -151,7 +173,7 @@ class GraspRoutine:
             reach_lateral=reach_lateral,
             pushed=pushed,
             closed_offset=closed_offset,
-            reason=reason.astype(object),
+            reason=reason,
         )
 
     def _descended(self, q_arm: np.ndarray) -> np.ndarray:
