@@ -357,8 +357,11 @@ class Algorithm:
                     kls.append(kl)
                 except TrajOptError as exc:
                     # One condition's linearisation can be too ill-conditioned for the LQR (the tape's
-                    # contact Jacobians at their limit over many steps): a step of size zero, the
-                    # controller it has, is always feasible, and the next placement brings new samples.
+                    # contact Jacobians at their limit over many steps): a step of size zero, the KL
+                    # reference itself, is always feasible, and the next placement brings new samples.
+                    # (Not the controller the condition had: under random placements that one was made
+                    # for another placement, and MDGPS's S-step would regress onto its actions.)
+                    state.controller = refs[m]
                     kept += 1
                     label = Path(self.conditions[m].object).stem or "the stage's object"
                     print(
