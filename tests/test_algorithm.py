@@ -231,3 +231,51 @@ def test_mdgps_reuses_the_feature_points_its_policy_sampled_with(monkeypatch):
     algo._feature_cache = None
     algo._features(samples)
     assert computed == [6, 6]
+
+
+def test_a_failed_c_step_takes_the_step_of_size_zero_its_kl_reference(monkeypatch, capsys):
+    """A condition whose LQR fails gets its KL reference as its controller (the step of size zero), not the
+    controller it had: under random placements that one was made for another placement, and MDGPS's S-step
+    regresses the policy onto whatever controller a condition holds. The other conditions step as usual."""
+    import wgps.algorithm as algorithm
+    from wgps.algorithm import Algorithm
+    from wgps.config import PROJECT_ROOT, WorldConfig, load_config
+    from wgps.trajopt import TrajOptError
+    from wgps.workers import JobResult
+
+    cfg = load_config(WorldConfig, PROJECT_ROOT / "configs" / "mdgps_cylinder.toml")
+    algo = Algorithm(cfg)
+    active = algo.draw_conditions()
+    monkeypatch.setattr(algo, "draw_conditions", lambda: active)
+    Tc = cfg.sim.horizon
+    rng = np.random.default_rng(0)
+
+    def controller():
+        return LinearGaussianController(
+            rng.normal(size=(Tc, 7, 32)), rng.normal(size=(Tc, 7)), np.tile(np.eye(7), (Tc, 1, 1))
+        )
+
+    refs = {m: controller() for m in active}
+    before = {m: algo.states[m].controller for m in active}
+    stepped = {m: controller() for m in active}
+    failing = active[1]
+    N = 2
+    samples = Samples(np.zeros((N, Tc, 32)), np.zeros((N, Tc, 7)), grasp_success=np.zeros(N, bool))
+    trials = type("Trials", (), {"samples": samples})()
+    infos = {m: (None, np.zeros(N), 0.0) for m in active}
+    result = JobResult(trials, infos, {m: {} for m in active}, 0.0)
+    monkeypatch.setattr(algo, "run_jobs", lambda itr: {"cylinder": result})
+    monkeypatch.setattr(algo, "kl_references", lambda itr, s: refs)
+    monkeypatch.setattr(algorithm, "adjusted_step_mult", lambda *a: 1.0)
+
+    def update(info, ref, step_mult, cfg, eta):
+        m = next(k for k, r in refs.items() if r is ref)
+        if m == failing:
+            raise TrajOptError("Q_uu is not positive definite")
+        return stepped[m], eta, 0.5, None
+
+    monkeypatch.setattr(algorithm, "update", update)
+    stats = algo.iteration(0)
+    assert stats.cstep_kept == 1 and "keeps its controller" in capsys.readouterr().err
+    assert algo.states[failing].controller is refs[failing] is not before[failing]
+    assert all(algo.states[m].controller is stepped[m] for m in active if m != failing)

@@ -218,3 +218,22 @@ def test_command_modules_never_edit_sys_path():
             )
             assert not edits, f"{path.relative_to(PROJECT_ROOT)}:{node.lineno} edits sys.path"
     assert not list((PROJECT_ROOT / "tools").glob("*.py")), "the tools are commands now: wgps --help"
+
+
+def test_inspect_summarises_a_recording(tmp_path):
+    """``wgps inspect`` on a rollout recording (a stage with time samples) says what it holds instead of
+    asking it for a table and a camera."""
+    from pxr import Gf, Usd, UsdGeom
+
+    path = tmp_path / "rollout.usdc"
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetTimeCodesPerSecond(40)
+    stage.SetStartTimeCode(0)
+    stage.SetEndTimeCode(9)
+    op = UsdGeom.Xform.Define(stage, "/World/body").AddTranslateOp()
+    for t in range(10):
+        op.Set(Gf.Vec3d(0.0, 0.0, 0.01 * t), t)
+    stage.GetRootLayer().Save()
+    r = subprocess.run([sys.executable, "-m", "wgps", "inspect", str(path)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "10 frames at 40 fps (0.25 s)" in r.stdout and "1 animated" in r.stdout

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 from newton.viewer import ViewerUSD
+from pxr import Usd
 
 from wgps.errors import WgpsError
 from wgps.scene.parts import is_object_path
@@ -71,3 +72,32 @@ def record_rollout(world, path: str | Path, torques: np.ndarray, grasp: bool = F
         world.recorder = None
         rec.close()
     return outcome
+
+
+def recording_summary(path: str | Path) -> dict | None:
+    """What a recording written by :class:`Recorder` holds (frames, rate, animated prims), or None where
+    ``path`` is no recording: a stage without time samples, such as a task stage."""
+    try:
+        stage = Usd.Stage.Open(str(path))
+    except Exception as exc:  # noqa: BLE001 -- pxr raises its own error types for unreadable layers
+        raise WgpsError(f"cannot open {path} as USD: {str(exc).strip().splitlines()[0]}") from None
+    if stage is None or stage.GetEndTimeCode() <= stage.GetStartTimeCode():
+        return None
+    prims = list(stage.Traverse())
+    animated = [
+        p.GetPath().pathString
+        for p in prims
+        if any(a.GetNumTimeSamples() > 1 for a in p.GetAttributes() if a.GetName().startswith("xformOp"))
+    ]
+    fps = stage.GetTimeCodesPerSecond()
+    frames = int(stage.GetEndTimeCode() - stage.GetStartTimeCode()) + 1
+    return {
+        "recording": str(path),
+        "format": Path(path).suffix.lstrip("."),
+        "bytes": Path(path).stat().st_size,
+        "frames": frames,
+        "fps": fps,
+        "seconds": frames / fps,
+        "prims": len(prims),
+        "animated_prims": len(animated),
+    }

@@ -12,6 +12,7 @@ Examples::
     wgps inspect scenes/task.usda --render view.png
     wgps inspect scenes/task.usda --record rollout.usda --steps 100   # zero torque under gravity
     wgps inspect scenes/task.usda --object duck   # any catalogue name or mesh file
+    wgps inspect runs/mdgps_cylinder/recordings/cylinder.usdc   # a recording: frames, rate, animated prims
 """
 
 from __future__ import annotations
@@ -201,7 +202,28 @@ def add_arguments(parser) -> None:
     parser.add_argument("--steps", type=int, default=100, help="control steps to record")
 
 
+def inspect_recording(path: Path, as_json: bool) -> bool:
+    """Summarise ``path`` if it is a rollout recording (a stage with time samples); False if it is not."""
+    if path.suffix not in (".usd", ".usda", ".usdc") or not path.is_file():
+        return False
+    # deferred: the recorder's module loads Newton's viewer, which a task stage does not need here
+    from wgps.recording import recording_summary
+
+    rec = recording_summary(path)
+    if rec is None:
+        return False
+    if as_json:
+        print(json.dumps(rec, indent=2))
+    else:
+        print(f"recording {rec['recording']} ({rec['format']}, {rec['bytes'] / 1e6:.1f} MB)")
+        print(f"          {rec['frames']} frames at {rec['fps']:g} fps ({rec['seconds']:.2f} s)")
+        print(f"          {rec['prims']} prims, {rec['animated_prims']} animated (open it in usdview)")
+    return True
+
+
 def run(args) -> int:
+    if not args.validate and inspect_recording(Path(args.stage), args.json):
+        return 0
     overrides = [f"scene.stage={args.stage}"] + ([f"scene.object={args.object}"] if args.object else [])
     cfg = load_config(WorldConfig, args.config, overrides + args.overrides)
     if args.validate:
