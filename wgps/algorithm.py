@@ -389,7 +389,7 @@ class Algorithm:
     def evaluate(self, noisy: bool = False, recording_dir: Path | None = None) -> dict:
         """Rollouts of what acts at the end (:meth:`acting_controller` with ``itr = None``) on every
         condition: grasp success and final eef distance, overall (the mean over objects) and per
-        object. With ``recording_dir``, each object's first rollout is recorded to ``<dir>/<object>.usda``."""
+        object. With ``recording_dir``, each object's first rollout is recorded to ``<dir>/<object>.usdc``."""
         trials = self.draw_samples(None, noisy=noisy, recording_dir=recording_dir)
         per_object = {name: t.summary() for name, t in trials.items()}
         return {

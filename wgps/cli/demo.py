@@ -11,7 +11,7 @@ An object that cannot be grasped (too flat, too large for the gripper, out of re
 simulation: any error of its own world) gets a row with the reason and the demo goes on; names that
 do not exist and unreadable or implausible mesh files end the run before any world is built.
 Writes to ``--out``: ``grasps.md`` and ``grasps.csv`` (a generated part's family, size and mass from
-its set's manifest), ``view_<object>.png`` (the camera's 150 x 150 view) and ``grasp_<object>.usda``
+its set's manifest), ``view_<object>.png`` (the camera's 150 x 150 view) and ``grasp_<object>.usdc``
 (a recording of the grasp to open in a USD viewer); ``<object>`` is a path's file stem, other
 characters than letters, digits, ``-`` and ``_`` replaced by ``_``. Exit status 0 when every object
 was held in every trial, else 1.
@@ -98,7 +98,7 @@ def run(args) -> int:
             world = World(cfg, num_worlds=len(base.scene.conditions))
             Image.fromarray(world.render()[0]).save(args.out / f"view_{stem}.png")
             if not args.no_record:
-                world.recorder = Recorder(world, args.out / f"grasp_{stem}.usda")
+                world.recorder = Recorder(world, args.out / f"grasp_{stem}.usdc")
             t0 = time.perf_counter()
             try:
                 out = scripted_grasp(world)
@@ -128,5 +128,5 @@ def run(args) -> int:
     table = markdown(rows)
     (args.out / "grasps.md").write_text(table + "\n")
     print(table)
-    print(f"\nwrote {args.out}/grasps.md, grasps.csv, view_*.png" + ("" if args.no_record else ", grasp_*.usda"))
+    print(f"\nwrote {args.out}/grasps.md, grasps.csv, view_*.png" + ("" if args.no_record else ", grasp_*.usdc"))
     return 0 if all(r["trials"] and r["success"] == r["trials"] for r in rows) else 1

@@ -10,7 +10,7 @@ Examples::
     wgps inspect scenes/task.usda --validate      # exit 1 with one line per problem
     wgps inspect scenes/task.usda --camera.width 320 --camera.height 240  # any config override
     wgps inspect scenes/task.usda --render view.png
-    wgps inspect scenes/task.usda --record rollout.usda --steps 100   # zero torque under gravity
+    wgps inspect scenes/task.usda --record rollout.usdc --steps 100   # zero torque under gravity
     wgps inspect scenes/task.usda --object duck   # any catalogue name or mesh file
     wgps inspect runs/mdgps_cylinder/recordings/cylinder.usdc   # a recording: frames, rate, animated prims
 """

@@ -11,7 +11,7 @@ alone (the C-step) and evaluates theirs.
 The run folder (default ``runs/<config name>[_<dynamics>]``) holds ``config.toml`` (the resolved
 config), ``metrics.csv`` (one row per iteration), ``metrics.png``, ``checkpoint.pkl`` (written
 atomically after every iteration) and ``result.json``; MDGPS adds ``policy.pt`` (weights, action
-variance, observation normalisation, config snapshot, code version) and ``recordings/<object>.usda``
+variance, observation normalisation, config snapshot, code version) and ``recordings/<object>.usdc``
 (the final policy's rollout and grasp; ``<object>`` is a catalogue name or a path's file stem).
 ``algorithm.objects`` takes catalogue names, mesh/USD paths (anywhere) and generated part sets
 ("parts-dev", "parts-test": every part of ``scenes/parts/<set>``); a name that is none of these ends
