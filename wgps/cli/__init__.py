@@ -107,31 +107,31 @@ OVERRIDES_EPILOG = "Any config key can be set on the command line: --section.key
 
 def _parser(prog: str, module) -> argparse.ArgumentParser:
     """The parser of one command module (or of its targets)."""
-    fmt = argparse.RawDescriptionHelpFormatter
     targets = getattr(module, "TARGETS", None)
     if targets:
-        parser = argparse.ArgumentParser(prog=prog, description=module.__doc__, formatter_class=fmt)
+        parser = argparse.ArgumentParser(
+            prog=prog, description=module.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        )
         sub = parser.add_subparsers(title="targets", dest="target", metavar="TARGET", required=True)
         for name, path in targets.items():
             target = importlib.import_module(path)
-            sp = sub.add_parser(
-                name,
-                help=_first_line(target.__doc__),
-                description=target.__doc__,
-                formatter_class=fmt,
-                parents=[shared_parser(getattr(target, "SHARED", {}))],
-                epilog=OVERRIDES_EPILOG if getattr(target, "OVERRIDES", False) else None,
-            )
-            target.add_arguments(sp)
-            sp.set_defaults(_module=target)
+            _command(sub.add_parser(name, help=_first_line(target.__doc__), **_command_options(target)), target)
         return parser
-    parser = argparse.ArgumentParser(
-        prog=prog,
-        description=module.__doc__,
-        formatter_class=fmt,
-        parents=[shared_parser(getattr(module, "SHARED", {}))],
-        epilog=OVERRIDES_EPILOG if getattr(module, "OVERRIDES", False) else None,
-    )
+    return _command(argparse.ArgumentParser(prog=prog, **_command_options(module)), module)
+
+
+def _command_options(module) -> dict:
+    """The parser options of one command (or bench target) module: its docstring, the shared flags it takes."""
+    return {
+        "description": module.__doc__,
+        "formatter_class": argparse.RawDescriptionHelpFormatter,
+        "parents": [shared_parser(getattr(module, "SHARED", {}))],
+        "epilog": OVERRIDES_EPILOG if getattr(module, "OVERRIDES", False) else None,
+    }
+
+
+def _command(parser: argparse.ArgumentParser, module) -> argparse.ArgumentParser:
+    """``parser`` with ``module``'s own arguments, dispatching to it."""
     module.add_arguments(parser)
     parser.set_defaults(_module=module)
     return parser

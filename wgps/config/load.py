@@ -137,17 +137,19 @@ def _at_retired_default(key: str, value) -> bool:
     return default is ANY_VALUE or (isinstance(value, bool) == isinstance(default, bool) and value == default)
 
 
-def _without_retired(data: dict, kept: list[str], where: str = "") -> dict:
-    """``data`` without its :data:`RETIRED_KEYS`; those not at their old default are added to ``kept`` as
-    ``key = value``."""
+def _without_retired(data: dict, dropped: list[str], kept: list[tuple[str, object]], where: str = "") -> dict:
+    """``data`` without its :data:`RETIRED_KEYS`: those at their old default are added to ``dropped``, the
+    others to ``kept`` as ``(key, value)``."""
     out = {}
     for k, v in data.items():
         key = f"{where}{k}"
         if key in RETIRED_KEYS:
-            if not _at_retired_default(key, v):
-                kept.append(f"{key} = {json.dumps(v, default=str)} ({_retired_why(key)})")
+            if _at_retired_default(key, v):
+                dropped.append(key)
+            else:
+                kept.append((key, v))
         elif isinstance(v, dict):
-            out[k] = _without_retired(v, kept, key + ".")
+            out[k] = _without_retired(v, dropped, kept, key + ".")
         else:
             out[k] = v
     return out
@@ -158,12 +160,13 @@ def from_snapshot(cls: type[T], data: dict, source: str = "the config snapshot")
     but the :data:`RETIRED_KEYS` it holds at their old defaults are dropped. One at another value raises
     :class:`ConfigError`, one line naming ``source``, the key, its value and where its measurement lives: that
     run did what this code no longer does. ``data`` is left as it is."""
-    kept: list[str] = []
-    data = _without_retired(data, kept) if isinstance(data, dict) else data
+    kept: list[tuple[str, object]] = []
+    data = _without_retired(data, [], kept) if isinstance(data, dict) else data
     if kept:
         options = "a removed option" if len(kept) == 1 else "removed options"
+        named = "; ".join(f"{key} = {json.dumps(v, default=str)} ({_retired_why(key)})" for key, v in kept)
         raise ConfigError(
-            f"{source} was trained with {options}, which this version cannot run: {'; '.join(kept)} (use the "
+            f"{source} was trained with {options}, which this version cannot run: {named} (use the "
             "code version that trained it)"
         )
     return from_dict(cls, data)
@@ -290,26 +293,18 @@ def split_cli_overrides(argv: list[str]) -> tuple[list[str], list[str]]:
     return rest, overrides
 
 
-def _drop_retired_defaults(data: dict, source: str) -> dict:
-    """``data`` without the :data:`RETIRED_KEYS` it holds at their old defaults (a run's ``config.toml``
-    snapshot names every key of its day), with one line on stderr naming them; one at another value stays,
-    for :func:`from_dict` to refuse."""
+def _toml_without_retired(path: str | Path) -> dict:
+    """:func:`load_toml` of ``path`` without the :data:`RETIRED_KEYS` it holds at their old defaults (a run's
+    ``config.toml`` snapshot names every key of its day), with one line on stderr naming them; one at
+    another value is refused in one line, as :func:`from_dict` refuses it."""
     dropped: list[str] = []
-
-    def walk(node: dict, where: str) -> dict:
-        out = {}
-        for k, v in node.items():
-            key = f"{where}{k}"
-            if key in RETIRED_KEYS and _at_retired_default(key, v):
-                dropped.append(key)
-            else:
-                out[k] = walk(v, key + ".") if isinstance(v, dict) else v
-        return out
-
-    data = walk(data, "")
+    kept: list[tuple[str, object]] = []
+    data = _without_retired(load_toml(path), dropped, kept)
+    if kept:
+        raise _unknown(kept[0][0], "", [])
     if dropped:
         print(
-            f"{_printable(source)}: ignored removed config keys at their old defaults: {', '.join(dropped)} "
+            f"{_printable(str(path))}: ignored removed config keys at their old defaults: {', '.join(dropped)} "
             "(docs/removed.md)",
             file=sys.stderr,
         )
@@ -320,7 +315,7 @@ def load_config(cls: type[T], path: str | Path | None = None, overrides: list[st
     """Load ``cls`` from a TOML file (or defaults) with command-line overrides, validated. A removed key in
     the file at its old default is ignored with one line; at another value, or on the command line, it is
     an error naming where its measurement is."""
-    data = _drop_retired_defaults(load_toml(path), str(path)) if path else {}
+    data = _toml_without_retired(path) if path else {}
     data = apply_overrides(data, overrides or [])
     cfg = from_dict(cls, data)
     validate = getattr(cfg, "validate", None)

@@ -135,9 +135,7 @@ def object_files(spec: str) -> list[Path]:
     """The file(s) the object ``spec`` resolves to as :func:`~wgps.scene.objects.resolve_object` resolves
     it: a catalogue name to its ``scenes/objects`` file, else a path (absolute, relative to the working
     directory, or to the project root). Empty where ``spec`` names no file."""
-    if spec in objects.catalogue():
-        return [objects.OBJECTS_DIR / f"{spec}.usda"]
-    path = resolve_path(spec) if spec else None
+    path = objects.object_file(spec) if spec else None
     return [path] if path is not None and path.is_file() else []
 
 

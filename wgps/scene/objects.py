@@ -221,11 +221,17 @@ def open_usd_layer(path: Path, error: type[WgpsError], what: str = "USD file"):
     return layer
 
 
+def object_file(spec: str) -> Path:
+    """The file an object spec names: a catalogue name its ``scenes/objects`` file, else the path
+    (:func:`~wgps.config.resolve_path`), which need not exist."""
+    return OBJECTS_DIR / f"{spec}.usda" if spec in catalogue() else resolve_path(spec)
+
+
 def resolve_object(spec: str, scale: float = 1.0, mass: float = 0.1) -> tuple[str, str]:
     """Name and USD layer identifier for an object given by catalogue name, USD file or mesh file."""
+    path = object_file(spec)
     if spec in catalogue():
-        return spec, str(OBJECTS_DIR / f"{spec}.usda")
-    path = resolve_path(spec)
+        return spec, str(path)
     suffix = path.suffix.lower()
     if suffix not in USD_SUFFIXES + MESH_SUFFIXES:
         if not path.suffix:
