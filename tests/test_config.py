@@ -140,6 +140,7 @@ def test_every_literal_choice_loads():
     assert {key for key, _ in literals} == {
         "sim.solver",
         "grasp.solver",
+        "grasp.judgement",
         "dynamics.kind",
         "dynamics.analytic_mode",
         "cost.lqr_hessian",
@@ -480,7 +481,7 @@ def test_config_help_shows_ranges():
         "  --sim.substeps int >= 1 (default: 16)",
         "  --sim.control_hz float > 0 (default: 40.0)",
         "  --trajopt.kl_step float > 0 (default: 0.2)",
-        "  --grasp.hold_steps int >= 0 (default: 10)",
+        "  --grasp.hold_steps int >= 0 (default: 40)",
         "  --gripper.pad_tilt_deg float in [0, 40] (default: 0.0)",
         "  --cost.grasp_success float (default: -10.0)",
     ):

@@ -386,7 +386,7 @@ def test_a_job_draws_its_objects_in_its_colours_and_the_next_in_their_own():
 
 def test_trials_judge_a_reached_grasp_a_success_and_a_missed_one_a_failure():
     from wgps.evaluate.baselines import OpenLoopPlanner
-    from wgps.grasp.routine import judge
+    from wgps.grasp.routine import judge_held
     from wgps.rollout import run_trials
     from wgps.trajopt import TrajOptConfig, init_controller
 
@@ -398,10 +398,14 @@ def test_trials_judge_a_reached_grasp_a_success_and_a_missed_one_a_failure():
     assert result.success.tolist() == [True, False], result.outcome
     assert result.samples.grasp_success.tolist() == [True, False]
     assert result.outcome.lift[0] > world.cfg.grasp.min_lift > abs(result.outcome.lift[1])
-    # the routine's verdict is judge()'s on its own measurements (test_judge.py tests judge() itself)
+    # the routine's verdict is judge_held()'s on its own measurements (test_judge.py tests the judgement)
     out, g = result.outcome, world.cfg.grasp
-    success, reason = judge(out.lift, out.offset, out.closed_offset, out.pushed, g.min_lift, g.max_offset)
+    measured = (out.lift, out.closed_offset, out.pushed, out.slip, out.between_pads)
+    success, reason = judge_held(*measured, g.min_lift, g.max_offset, g.max_slip, g.max_push)
     assert success.tolist() == out.success.tolist() and reason.tolist() == out.reason.tolist()
+    # the held one: between the pads, still in the hand, not pushed; the missed one: none of that
+    assert out.between_pads.tolist() == [True, False]
+    assert out.slip[0] < g.max_slip and out.pushed[0] < g.max_push and out.posture_offset[0] < 0.02
     summary = result.summary()
     assert summary["grasp_success"] == 0.5 and summary["rollouts"] == 2
     # measured: 1.3 cm at the planned posture, 16 cm where the hold left the gripper
@@ -520,7 +524,9 @@ def test_evaluate_missing_inputs_are_one_line(untrained_policy, tmp_path):
 def test_planner_alone_grasps_a_part_without_any_policy(tmp_path):
     """No --policy: the open-loop planner on the default world, here the full episode on a generated nut."""
     out = tmp_path / "planner"
-    r = evaluate("--objects", "scenes/parts/test/test_nut_1.usda", "--trials", "2", "--out", str(out))
+    r = evaluate(
+        "--split", "test", "--objects", "scenes/parts/test/test_nut_1.usda", "--trials", "2", "--out", str(out)
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     lines = (out / "trials.csv").read_text().splitlines()
     assert len(lines) == 3 and all(",held," in line for line in lines[1:]), lines
@@ -532,9 +538,11 @@ def test_planner_alone_grasps_a_part_without_any_policy(tmp_path):
 
 @pytest.mark.slow
 def test_cells_on_two_ray_workers_are_the_cells_of_one(tmp_path):
-    """The planner on two objects, at a pose error too: the same trials whether the cells run in this
+    """The committed all-primitives policy (its images) and the planner on two objects, at a pose error too,
+    full episodes where trials are held and trials fail: the same trials whether the cells run in this
     process or on two Ray actors."""
-    args = ["--objects", "cube,nut", "--trials", "2", "--pose-error", "0.02", "--robust-objects", "cube,nut", *TINY]
+    args = ["--policy", "results/policies/primitives.pt", "--objects", "cube,scenes/parts/dev/dev_nut_0.usda"]
+    args += ["--trials", "2", "--pose-error", "0.05", "--robust-objects", "cube", "--controls", "none"]
     one, two = tmp_path / "one", tmp_path / "two"
     r = evaluate(*args, "--out", str(one))
     assert r.returncode == 0, r.stderr[-2000:]
@@ -543,6 +551,8 @@ def test_cells_on_two_ray_workers_are_the_cells_of_one(tmp_path):
     assert "pid=" not in r.stdout + r.stderr  # without --verbose, Ray keeps the actors' output in its logs
     for name in ("trials.csv", "success.csv", "robustness.csv"):
         assert (one / name).read_text() == (two / name).read_text(), name
+    reasons = [line.split(",")[5] for line in (one / "trials.csv").read_text().splitlines()[1:]]
+    assert len(reasons) == 12 and "held" in reasons, reasons
 
 
 @pytest.mark.slow

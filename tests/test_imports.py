@@ -55,6 +55,7 @@ LAYERS = {
     "wgps.files": 0,
     "wgps.cores": 0,
     "wgps.transforms": 0,
+    "wgps.seeds": 0,
 }
 
 DEFERRED = "# deferred:"

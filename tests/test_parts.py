@@ -97,12 +97,13 @@ def test_tool_is_deterministic_and_the_sets_are_up_to_date(tmp_path, capsys):
         for name in names:
             if (folder / name).read_bytes() != (made / name).read_bytes():
                 _assert_same_part(folder / name, made / name)
-        assert sum(p.stat().st_size for p in folder.iterdir()) < 400_000, "keep a set small enough to commit"
+        per_part = sum(p.stat().st_size for p in folder.iterdir()) / (len(names) // 2)
+        assert per_part < 30_000, "keep a set small enough to commit"
     assert main(["parts", "--set", "dev", "--seed", "5", "--count", "1", "--out", str(tmp_path / "other")]) == 0
     other = json.loads((tmp_path / "other" / "dev" / parts.MANIFEST).read_text())["parts"]
     dev = json.loads((SETS["parts-dev"] / parts.MANIFEST).read_text())["parts"]
     assert len(other) == len(parts.FAMILIES)
-    assert [e["size"] for e in other] != [e["size"] for e in dev[::2]]
+    assert [e["size"] for e in other] != [e["size"] for e in dev[:: parts.SET_COUNTS["dev"]]]
     again = parts_gen.make_part("gear", 1234, 0)
     same = parts_gen.make_part("gear", 1234, 0)
     assert np.array_equal(again.mesh.vertices, same.mesh.vertices) and again.mass == same.mass
@@ -148,7 +149,7 @@ def test_part_is_plausible_and_loads(set_name, entry):
     assert parts_gen.support_margin(mesh) > 0.0
     assert parts_gen.support_margin(mesh.convex_hull) > 0.0
     # ...with room to spare: a pose that tips at 1.4 deg (the first test_blob_0) tumbled at rest.
-    assert parts_gen.tipping_angle(mesh.convex_hull) > 5.0
+    assert parts_gen.tipping_angle(mesh.convex_hull) > parts_gen.MIN_HULL_TIP_DEG
 
     assert resolve_object(str(usd)) == (usd.stem, str(usd.resolve()))
     assert resolve_object(str(stl), 1.0, entry["mass"])[0] == stl.stem

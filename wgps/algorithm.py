@@ -44,6 +44,7 @@ from wgps.recording import recording_path
 from wgps.rollout import TrialResult, final_eef_distance
 from wgps.samples import Samples
 from wgps.scene.parts import expand_objects
+from wgps.seeds import seed_key, stream
 from wgps.trajopt import TrajInfo, TrajOptError, estimate_cost, init_controller, new_step_multiplier, update
 from wgps.workers import Job, JobResult, Pool
 from wgps.world import DX, World, random_colours, random_conditions
@@ -171,12 +172,12 @@ class Algorithm:
         # Controllers are never changed in place, so every condition may start from one object.
         self._initial_controller = init_controller(self.T, DX, w0.initial_q, inertia, cfg.trajopt)
         self.states = [ConditionState(self._initial_controller) for _ in self.conditions]
-        self.rng = rng or np.random.default_rng(cfg.seed)
+        self.rng = rng or stream(cfg.seed, "training", 0)
         """The S-step's stream (the samples' noise comes from per-job seeds, :meth:`noise_seed`)."""
         # Believed-pose errors come from their own stream, so switching them on leaves every other draw as it was.
-        self.pose_rng = np.random.default_rng([cfg.seed, 1])
-        self.condition_rng = np.random.default_rng([cfg.seed, 2])
-        self.colour_rng = np.random.default_rng([cfg.seed, 4])
+        self.pose_rng = stream(cfg.seed, "training", 1)
+        self.condition_rng = stream(cfg.seed, "training", 2)
+        self.colour_rng = stream(cfg.seed, "training", 4)
         self.samples_used = 0
         self._timings: dict[str, float] = {}
 
@@ -281,7 +282,7 @@ class Algorithm:
         """The seed of the action noise of object ``name``'s job at iteration ``itr`` (None: the final
         evaluation): a function of the run's seed, the iteration and the object alone, so a job gives the
         same samples on any worker."""
-        return (self.cfg.seed, 3, 0 if itr is None else itr + 1, self._objects[name].index)
+        return seed_key(self.cfg.seed, "training", 3, 0 if itr is None else itr + 1, self._objects[name].index)
 
     def run_jobs(self, itr: int | None, noisy: bool = True, recording_dir: Path | None = None) -> dict[str, JobResult]:
         """One job per object of the iteration (the final evaluation, ``itr = None``: of every object), run

@@ -46,8 +46,9 @@ class TrialResult:
         return self.outcome.success
 
     def per_trial(self) -> list[dict]:
-        """Each trial's outcome and what explains it: the failure reason, the final eef error, the
-        grasp centre's offset from the (true) grasp at the episode's end and the object's final lift."""
+        """Each trial's outcome and what explains it: the failure reason, the final eef error, the grasp
+        centre's offset from the (true) grasp at the episode's end, what the judgement measured (push, lift,
+        slip, between the pads) and the object's offset in the hand from the requested posture."""
         o, eef = self.outcome, final_eef_distance(self.samples.x)
         return [
             {
@@ -61,6 +62,8 @@ class TrialResult:
                 "pushed_cm": round(100 * float(o.pushed[w]), 3),
                 "lift_cm": round(100 * float(o.lift[w]), 3),
                 "slip_mm": round(1000 * float(o.slip[w]), 2),
+                "between_pads": bool(o.between_pads[w]),
+                "posture_offset_cm": round(100 * float(o.posture_offset[w]), 3),
             }
             for w in range(len(o.success))
         ]

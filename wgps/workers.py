@@ -29,6 +29,7 @@ from wgps.cost import GraspCost
 from wgps.dynamics import dynamics_class, make_dynamics
 from wgps.errors import WgpsError
 from wgps.rollout import TrialResult, condition_info, run_trials
+from wgps.seeds import generator
 from wgps.world import World
 
 
@@ -45,7 +46,7 @@ class Job:
     controller: Controller
     """What acts in the worlds."""
     seed: tuple[int, ...]
-    """Entropy of the action noise's generator (``np.random.default_rng(seed)``)."""
+    """The action noise's stream (:func:`wgps.seeds.seed_key` words, :func:`wgps.seeds.generator`)."""
     noisy: bool = True
     pose_error: np.ndarray | None = None
     """[W, 3] error [m] of the object position given to the grasp planner."""
@@ -131,7 +132,7 @@ class Worker:
             world,
             job.controller,
             job.placements,
-            np.random.default_rng(job.seed),
+            generator(job.seed),
             noisy=job.noisy,
             pose_error=job.pose_error,
             yaw_error=job.yaw_error,

@@ -1,14 +1,20 @@
 """Evaluate policies and the open-loop planner on objects: success, robustness to pose errors.
 
-    wgps evaluate [--policy RUN_DIR ...] [--objects cylinder,cube,sphere,duck,nut,mechanical_part] [--trials 10]
+    wgps evaluate [--policy RUN_DIR ...] [--split dev|test] [--objects OBJECTS] [--trials 10]
                   [--seed 0] [--out runs/evaluate] [--record DIR] [--pose-error 0,0.01,0.02,0.03,0.05]
                   [--workers N] [--section.key VALUE ...]
 
-Without ``--policy`` the open-loop planner alone is evaluated (``wgps evaluate --objects parts-test``):
+Without ``--policy`` the open-loop planner alone is evaluated (``wgps evaluate --objects parts-dev``):
 how well the world and the planner grasp a set of parts before any training.
 
+``--split`` (:mod:`wgps.evaluate.splits`) chooses the placements' random stream and the default objects:
+``dev`` (the default: the primitives and ``parts-dev``) for every tuning run, ``test`` (the six objects
+and ``parts-test``) for the study alone. The dev split refuses the test split's sealed objects.
+
 Each policy runs (its mean action, no noise) on each object over the same N random placements
-(offsets up to ``--spread`` m, any yaw), then the grasp routine and its success check. A baseline
+(offsets up to ``--spread`` m, any yaw), then the grasp routine and its success check: today's
+``grasp`` settings (``grasp.judgement``; ``--grasp.KEY VALUE`` to change them), whatever the policy
+trained with, so every variant is judged alike. A baseline
 row, the open-loop planner, drives the arm by joint PD along a smooth path to the IK solution of
 the planned grasping posture: no learned policy, no vision. Writes ``success.md``/``.csv`` (95%
 Wilson intervals) and ``success.png`` (heat map). An object the gripper cannot hold (too large,
@@ -52,13 +58,14 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from wgps.config import WorldConfig, apply_overrides, from_dict, to_dict, with_object
+from wgps.config import GraspConfig, WorldConfig, apply_overrides, from_dict, to_dict, with_object
 from wgps.cores import learner_threads
 from wgps.errors import WgpsError
 from wgps.evaluate.baselines import PLANNER, BlankedImage, GivenPoseImage, OpenLoopPlanner
 from wgps.evaluate.cache import BLANKED, GIVEN_POSE, RECOLOURED, CellCache, ObjectTrials, file_digest
 from wgps.evaluate.options import object_list, output_stem, policy_labels, pose_errors
 from wgps.evaluate.reports import write_diagnostics, write_robustness, write_success_table
+from wgps.evaluate.splits import SPLITS
 from wgps.files import writable_folder
 from wgps.scene.parts import check_objects
 
@@ -125,9 +132,16 @@ def add_arguments(p) -> None:
         help="training run folder (or its policy.pt); repeatable; none: the open-loop planner alone",
     )
     p.add_argument(
+        "--split",
+        choices=sorted(SPLITS),
+        default="dev",
+        help="dev: tuning runs (placements from the dev stream, parts-dev); test: the study's sealed split",
+    )
+    p.add_argument(
         "--objects",
-        default="cylinder,cube,sphere,duck,nut,mechanical_part",
-        help="comma-separated catalogue names, mesh/USD paths or part sets (parts-test, parts-primitives:box, ...)",
+        default=None,
+        help="comma-separated catalogue names, mesh/USD paths or part sets (parts-dev, parts-primitives:box, ...); "
+        f"default: the split's ({SPLITS['dev'].objects} on dev; {SPLITS['test'].objects} on test)",
     )
     p.add_argument("--trials", type=int, default=10, help="random placements per object")
     p.add_argument("--spread", type=float, default=0.05, help="placement offsets up to this many metres in x and y")
@@ -157,7 +171,9 @@ def run(args) -> int:
         raise WgpsError(f"--trials {args.trials}: must be >= 1")
     if not (math.isfinite(args.spread) and args.spread >= 0):
         raise WgpsError(f"--spread {args.spread}: must be a finite distance >= 0 [m]")
-    objects = object_list(args.objects)
+    split = SPLITS[args.split]
+    objects = object_list(args.objects or split.objects)
+    split.check(objects)
     offsets = _offsets(args.pose_error) if args.pose_error else []
     controls = _controls(args.controls)
     robust_objects = object_list(args.robust_objects) if args.robust_objects else objects[:1]
@@ -174,8 +190,9 @@ def run(args) -> int:
     from wgps.workers import Pool
 
     policies = [(label, *load_policy(r)) for label, r in zip(policy_labels(args.policy), args.policy)]
-    # The world of the first policy's training; the planner alone runs on the default world.
-    base_cfg = policies[0][2] if policies else WorldConfig().validate()
+    # The world of the first policy's training, with today's grasp routine and judgement (the evaluation's
+    # protocol, not the policy's: every variant is judged alike); the planner alone runs on the default world.
+    base_cfg = dataclasses.replace(policies[0][2], grasp=GraspConfig()) if policies else WorldConfig().validate()
     if overrides:
         base_cfg = from_dict(WorldConfig, apply_overrides(to_dict(base_cfg), overrides)).validate()
     import torch  # deferred: as above
@@ -199,15 +216,14 @@ def run(args) -> int:
     used: set[str] = set()
     labels = {obj: output_stem(obj, used) for obj in objects}
     torch.set_num_threads(learner_threads())
-    rng = np.random.default_rng(args.seed)
-    conditions = random_conditions(args.trials, args.spread, rng)
-    colours = random_colours(args.trials, 1.0, np.random.default_rng(args.seed + 2000)) if args.random_colours else None
+    conditions = random_conditions(args.trials, args.spread, split.placements_rng(args.seed))
+    colours = random_colours(args.trials, 1.0, split.colours_rng(args.seed)) if args.random_colours else None
     # (name, controller, digest of what it is): the digest keys the cache
     variants = [(name, pol, file_digest(policy_file(run))) for (name, pol, _), run in zip(policies, args.policy)]
     if not args.no_baseline:
         variants.append((PLANNER, OpenLoopPlanner(), PLANNER))
     cache = CellCache(args.out / "cells.json", fresh=args.fresh)
-    trial_settings = {"trials": args.trials, "seed": args.seed, "spread_m": args.spread}
+    trial_settings = {"trials": args.trials, "seed": args.seed, "split": split.name, "spread_m": args.spread}
     t0 = time.perf_counter()
     # Every cell in table order; those the cache lacks are measured on the pool.
     cells = []
@@ -226,7 +242,7 @@ def run(args) -> int:
                     )
         if obj in robust_objects and offsets:
             for offset in offsets:
-                err = pose_errors(args.trials, offset, np.random.default_rng(args.seed + 1000 + int(1e4 * offset)))
+                err = pose_errors(args.trials, offset, split.pose_error_rng(args.seed, offset))
                 for name, pol, digest in variants:
                     pairs = [(name, pol)]
                     if name != PLANNER:
@@ -310,6 +326,7 @@ def run(args) -> int:
         "objects": objects,
         "trials": args.trials,
         "seed": args.seed,
+        "split": split.name,
         "spread_m": args.spread,
         "pose_errors_m": offsets,
         "robust_objects": robust_objects,

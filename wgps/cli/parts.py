@@ -3,7 +3,7 @@
     wgps parts [--set dev|test|primitives|vision] [--count N] [--seed S] [--out scenes/parts]
 
 Writes ``OUT/<set>/<set>_<family>_<k>.stl`` and ``.usda`` for k < N of every family of the set
-(dev and test: nut, washer, flange, bolt, gear, bracket, blob, N = 2; primitives: cylinder, box,
+(dev: nut, washer, flange, bolt, gear, bracket, blob, N = 7; test: the same, N = 2; primitives: cylinder, box,
 sphere of varied size, N = 4; vision: the same families, N = 16) and ``OUT/<set>/manifest.json`` (name,
 family, variant, size [m], mass [kg], density [kg/m^3], volume, seed, parameters). Without ``--set``
 every set is written, each from its own seed (dev 1, test 2, primitives 3, vision 4); ``--seed`` needs
@@ -24,7 +24,9 @@ USES_WARP = False
 
 def add_arguments(p) -> None:
     p.add_argument("--set", choices=sorted(SET_SEEDS), help="write only this set (default: all)")
-    p.add_argument("--count", type=int, help="parts per family (default: 2 per part family, 4 per primitive)")
+    p.add_argument(
+        "--count", type=int, help="parts per family (default: 7 per family in dev, 2 in test, 4 per primitive)"
+    )
     # --seed: the set's seed (default: its own, dev 1, test 2, ...); needs --set. --out: the sets' parent folder.
 
 

@@ -1,7 +1,7 @@
 """Reproduce the study: train the seven training sets, then run its experiments; resumable.
 
     wgps study [--trials 20] [--part-trials 10] [--sets cylinder,cube,...] [--runs runs/study] [--out results]
-               [--dynamics KIND] [--workers N]
+               [--split test] [--dynamics KIND] [--workers N]
 
 1. Trains ``configs/mdgps_<set>.toml`` for each set (cylinder, cube, sphere, each pair, all three)
    into ``<runs>/<set>`` (``wgps train``); a set whose run already finished is skipped, a killed one
@@ -15,6 +15,12 @@
    ``<out>/robustness/robustness.{md,csv,png}``.
 4. Unseen parts: every policy and the planner on the 14 generated test parts (``parts-test``),
    ``--part-trials`` random placements each -> ``<out>/parts_test/``.
+5. The descent's share: the all-primitives policy and the planner on the six objects with the grasp
+   routine's descent off (``--grasp.descend false``) -> ``<out>/descent_off/``.
+
+Every evaluation runs on ``--split`` (default ``test``, the sealed split, :mod:`wgps.evaluate.splits`):
+once per study, never to choose a default. ``--split dev`` runs the same cells on the dev stream's
+placements, with ``parts-dev`` for the unseen parts, for the dev figures beside the study's.
 
 Each step is a ``wgps`` command in its own process (printed before it runs), with this command's
 ``--workers``, ``--ray-address`` and ``--verbose``. Every measured cell is kept in ``cells.json`` (see
@@ -44,6 +50,9 @@ OBJECTS = "cylinder,cube,sphere,duck,nut,mechanical_part"
 NOVEL = ("duck", "nut", "mechanical_part")
 ROBUST_OBJECTS = "cylinder,nut"
 POSE_ERRORS = "0,0.01,0.02,0.03,0.05"
+#: On the dev split: the primitives (the novel objects are sealed), and the cylinder with a dev part for robustness.
+DEV_OBJECTS = "cylinder,cube,sphere"
+DEV_ROBUST_OBJECTS = "cylinder,scenes/parts/dev/dev_nut_0.usda"
 
 
 def add_arguments(p) -> None:
@@ -52,6 +61,7 @@ def add_arguments(p) -> None:
     p.add_argument("--trials", type=int, default=20, help="placements per object in steps 2 and 3")
     p.add_argument("--part-trials", type=int, default=10, help="placements per generated test part (0: skip)")
     p.add_argument("--runs", type=Path, default=Path("runs/study"), help="folder of the training runs")
+    p.add_argument("--split", choices=("dev", "test"), default="test", help="the evaluation split (see wgps evaluate)")
     p.add_argument(
         "--dynamics", default=DynamicsConfig().kind, choices=list(KINDS), help="dynamics.kind of the training"
     )
@@ -99,18 +109,22 @@ def run(args) -> int:
     policies = [arg for s in sets for arg in ("--policy", str(args.runs / s))]
 
     def evaluate(*arguments: str) -> None:
-        _step("evaluate", *arguments, shared=shared)
+        _step("evaluate", "--split", args.split, *arguments, shared=shared)
 
-    evaluate(*policies, "--objects", OBJECTS, "--trials", str(args.trials), "--out", str(args.out))
+    six = OBJECTS if args.split == "test" else DEV_OBJECTS
+    parts = "parts-test" if args.split == "test" else "parts-dev"
+    robust_objects = ROBUST_OBJECTS if args.split == "test" else DEV_ROBUST_OBJECTS
+
+    evaluate(*policies, "--objects", six, "--trials", str(args.trials), "--out", str(args.out))
     robust = [s for s in ("primitives", best_pair(args.out / "success.csv", sets)) if s in sets]
     robust_out = args.out / "robustness"
     if robust:
         evaluate(
             *(arg for s in robust for arg in ("--policy", str(args.runs / s))),
             "--objects",
-            ROBUST_OBJECTS,
+            robust_objects,
             "--robust-objects",
-            ROBUST_OBJECTS,
+            robust_objects,
             "--trials",
             str(args.trials),
             "--pose-error",
@@ -120,7 +134,13 @@ def run(args) -> int:
         )
     parts_out = args.out / "parts_test"
     if args.part_trials > 0:
-        evaluate(*policies, "--objects", "parts-test", "--trials", str(args.part_trials), "--out", str(parts_out))
+        evaluate(*policies, "--objects", parts, "--trials", str(args.part_trials), "--out", str(parts_out))
+    if "primitives" in sets:
+        evaluate(
+            *("--policy", str(args.runs / "primitives")),
+            *("--objects", six, "--trials", str(args.trials), "--grasp.descend", "false"),
+            *("--out", str(args.out / "descent_off")),
+        )
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True, check=False
     ).stdout.strip()
@@ -129,7 +149,7 @@ def run(args) -> int:
     lines = [
         "# Study results",
         "",
-        f"Made by `wgps study --trials {args.trials} --part-trials {args.part_trials} "
+        f"Made by `wgps study --trials {args.trials} --part-trials {args.part_trials} --split {args.split} "
         f"--dynamics {args.dynamics}` at commit `{commit}`;"
         f" configs `configs/mdgps_<set>.toml` for the sets {', '.join(sets)}.",
         f"Wall time this invocation: training {seconds['training'] / 60:.0f} min (sets trained earlier "
@@ -156,9 +176,18 @@ def run(args) -> int:
         lines += [
             "## Unseen parts",
             "",
-            f"The 14 generated test parts (`parts-test`), {args.part_trials} random placements each.",
+            f"The generated parts of `{parts}`, {args.part_trials} random placements each.",
             "",
             (parts_out / "success.md").read_text(),
+            "",
+        ]
+    if "primitives" in sets:
+        lines += [
+            "## Without the descent",
+            "",
+            "The all-primitives policy and the planner with the grasp routine's descent off (`--grasp.descend false`).",
+            "",
+            (args.out / "descent_off" / "success.md").read_text(),
             "",
         ]
     if (args.out / "DISCUSSION.md").is_file():

@@ -118,7 +118,14 @@ def dataset_errors(cfg, dataset: Path) -> int:
     # deferred: as above
     from wgps.grasp.planner import PREFERRED_CLOSING
     from wgps.policy.networks import VisionNet, images_to_tensor
-    from wgps.policy.vision import held_out_split, label_points_in_view, load_dataset, point_errors, shard_object
+    from wgps.policy.vision import (
+        held_out_split,
+        label_points_in_view,
+        load_dataset,
+        point_errors,
+        shard_object,
+        split_stream,
+    )
 
     if not (dataset / "complete.json").is_file():
         raise WgpsError(f"--errors {dataset}: not a complete vision data set (no complete.json)")
@@ -128,7 +135,7 @@ def dataset_errors(cfg, dataset: Path) -> int:
     for name in names:  # in load order
         with np.load(dataset / name) as z:
             objects += [shard_object(name)] * len(z["labels"])
-    test, _ = held_out_split(len(images), np.random.default_rng(cfg.seed))
+    test, _ = held_out_split(len(images), split_stream(cfg.seed))
     label = labels[test].reshape(-1, 6, 3).astype(np.float64)
     seen = label_points_in_view(cfg, labels[test])
     objects = np.array(objects)[test]

@@ -173,8 +173,8 @@ class GraspConfig:
     """Control steps to close the fingers."""
     return_steps: Annotated[int, Range(ge=1)] = 40
     """Control steps to bring the arm back to its initial configuration."""
-    hold_steps: Annotated[int, Range(ge=0)] = 10
-    """Control steps held at the initial configuration before judging."""
+    hold_steps: Annotated[int, Range(ge=0)] = 40
+    """Control steps held at the initial configuration before judging (40: 1 s at 40 Hz)."""
     arm_kp: Annotated[float, Range(ge=0)] = 300.0
     """Joint stiffness of the arm's position hold during the return [N m/rad]."""
     arm_kd: Annotated[float, Range(ge=0)] = 30.0
@@ -182,7 +182,17 @@ class GraspConfig:
     min_lift: Annotated[float, Range(ge=0)] = 0.05
     """Success: the object's lowest point must be this far above the table [m]."""
     max_offset: Annotated[float, Range(gt=0)] = 0.06
-    """Success: the object's centre must be within this distance of the grasp centre [m]."""
+    """The object is in the hand when its centre is within this distance of the grasp centre [m] (for
+    "lifted": at the end; for "held": once the fingers closed, which tells a miss from a drop)."""
+    judgement: Literal["held", "lifted"] = "held"
+    """Success: "held" (lifted clear of the table by min_lift, between the finger pads at the end, moved
+    less than max_slip in the hand over the return and hold, and less than max_push on the table before
+    the fingers closed) or "lifted" (the judgement before 2026-12-24: lifted by min_lift, its centre
+    within max_offset of the grasp centre at the end, with hold_steps = 10)."""
+    max_slip: Annotated[float, Range(gt=0)] = 0.01
+    """Success ("held"): farthest the object may move in the gripper frame from closed to the end [m]."""
+    max_push: Annotated[float, Range(gt=0)] = 0.01
+    """Success ("held"): farthest the object may move on the table before the fingers close [m]."""
 
 
 @dataclass

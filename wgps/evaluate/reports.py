@@ -157,7 +157,7 @@ def write_robustness(rows: list[dict], out: Path) -> str:
 
 
 #: Failure reasons in the order the tables list them (see :class:`wgps.world.GraspOutcome`).
-REASONS = ("held", "missed", "pushed away", "slipped", "dropped on return")
+REASONS = ("held", "missed", "pushed away", "slipped", "dropped on return", "moved in hand")
 #: Per-trial diagnostics averaged in the tables: (key, column title).
 DIAGNOSTICS = (
     ("final_eef_cm", "final eef error [cm]"),
@@ -166,6 +166,7 @@ DIAGNOSTICS = (
     ("reach_lateral_cm", "of it square to the closing [cm]"),
     ("reach_z_cm", "z above grasp [cm]"),
     ("lift_cm", "lift [cm]"),
+    ("posture_offset_cm", "off the requested posture [cm]"),
 )
 
 
@@ -174,7 +175,7 @@ def write_diagnostics(rows: list[dict], robust: list[dict], out: Path) -> str:
     mean diagnostics) from the success and robustness rows' ``per_trial`` lists; returns the table."""
     cells = [(r["policy"], r["object"], None, r.get("per_trial") or []) for r in rows]
     cells += [(r["variant"], r["object"], r["offset_m"], r["per_trial"]) for r in robust]
-    keys = ["success", "reason"] + [k for k, _ in DIAGNOSTICS] + ["pushed_cm", "slip_mm"]
+    keys = ["success", "reason"] + [k for k, _ in DIAGNOSTICS] + ["pushed_cm", "slip_mm", "between_pads"]
     with open(out / "trials.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["variant", "object", "pose_error_m", "trial", *keys])
@@ -194,6 +195,7 @@ def write_diagnostics(rows: list[dict], robust: list[dict], out: Path) -> str:
     (out / "diagnostics.md").write_text(
         "Why trials failed, per cell (counts of each outcome), and the mean final eef error, offset of the grasp\n"
         "centre from the true object's grasp at the episode's end (horizontal, its parts along the fingers'\n"
-        "closing direction and square to it, and height) and object lift. Every trial: trials.csv.\n\n" + table + "\n"
+        "closing direction and square to it, and height), object lift, and the object's offset in the hand at\n"
+        "the end from where the requested grasping posture puts it. Every trial: trials.csv.\n\n" + table + "\n"
     )
     return table

@@ -45,16 +45,54 @@ class GraspOutcome:
     reach_lateral: np.ndarray
     """[W] of ``reach_xy``, the part square to the closing direction, along the finger pads [m]."""
     pushed: np.ndarray
-    """[W] how far the object moved on the table during the episode, before the fingers closed [m]."""
+    """[W] how far the object moved on the table before the fingers closed (episode and descent) [m]."""
     closed_offset: np.ndarray
     """[W] distance from the object's centre to the grasp centre once the fingers closed [m]."""
+    between_pads: np.ndarray
+    """[W] bool: at the end, the object lies between the finger pads (a segment from one pad to the other
+    crosses its convex hull)."""
+    posture_offset: np.ndarray
+    """[W] distance of the object's centre in the gripper frame at the end from where the requested
+    grasping posture (planned on the true object) puts it [m]."""
     reason: np.ndarray
-    """[W] str: "held", or why not: "missed" (not between the fingers when they closed), "pushed away"
-    (likewise, after the episode moved it), "slipped" (between the fingers, but not lifted clear of
-    the table) or "dropped on return" (between the fingers when closed, out of them at the end)."""
+    """[W] str, from the judgement (:func:`judge_held`, :func:`judge_lifted`): "held", or why not."""
 
 
-def judge(
+def judge_held(
+    lift: np.ndarray,
+    closed_offset: np.ndarray,
+    pushed: np.ndarray,
+    slip: np.ndarray,
+    between_pads: np.ndarray,
+    min_lift: float,
+    max_offset: float,
+    max_slip: float,
+    max_push: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The "held" judgement of W worlds from what the grasp routine measured (the fields of
+    :class:`GraspOutcome` of the same names, [m]): success [W] bool and reason [W] (str objects).
+
+    Held: the object's lowest point more than ``min_lift`` above the table, the object between the finger
+    pads at the end, moved less than ``max_slip`` in the hand from closed to the end and less than
+    ``max_push`` on the table before the fingers closed. Otherwise, the first that applies: "pushed away"
+    (it moved ``max_push`` or more before the fingers closed), "missed" (its centre not within
+    ``max_offset`` of the grasp centre once they closed), "dropped on return" (not between the pads at the
+    end), "slipped" (between them, not lifted clear of the table) or "moved in hand" (held, but it moved
+    ``max_slip`` or more in the hand).
+    """
+    lifted = lift > min_lift
+    steady = slip < max_slip
+    still = pushed < max_push
+    success = lifted & between_pads & steady & still
+    reason = np.select(
+        [success, ~still, closed_offset >= max_offset, ~between_pads, ~lifted],
+        ["held", "pushed away", "missed", "dropped on return", "slipped"],
+        "moved in hand",
+    )
+    return success, reason.astype(object)
+
+
+def judge_lifted(
     lift: np.ndarray,
     offset: np.ndarray,
     closed_offset: np.ndarray,
@@ -63,8 +101,8 @@ def judge(
     max_offset: float,
     pushed_away: float = PUSHED_AWAY,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The grasp routine's judgement of W worlds from what it measured (the fields of :class:`GraspOutcome`
-    of the same names, [m]): success [W] bool and reason [W] (str objects).
+    """The "lifted" judgement (before 2026-12-24) of W worlds from what the grasp routine measured (the
+    fields of :class:`GraspOutcome` of the same names, [m]): success [W] bool and reason [W] (str objects).
 
     Held: the object's lowest point more than ``min_lift`` above the table and its centre less than
     ``max_offset`` from the grasp centre at the end. Otherwise, if its centre was within ``max_offset``
@@ -84,6 +122,20 @@ def judge(
         ),
     )
     return success, reason.astype(object)
+
+
+def segments_cross_hull(a: np.ndarray, b: np.ndarray, normals: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """[...] bool: whether each segment from ``a`` to ``b`` ([..., 3]) crosses the convex polytope
+    ``{p : normals @ p <= offsets}`` (``normals: [F, 3]``, ``offsets: [F]``), touching included."""
+    d = b - a
+    room = offsets - a @ normals.T  # [..., F] how far a may still move along each normal
+    rate = d @ normals.T  # [..., F] how fast the segment moves along it
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = room / rate
+    t_exit = np.min(np.where(rate > 0, t, np.inf), axis=-1, initial=np.inf)
+    t_entry = np.max(np.where(rate < 0, t, -np.inf), axis=-1, initial=-np.inf)
+    outside = np.any((rate == 0) & (room < 0), axis=-1)  # parallel to a face, on its outer side
+    return (np.maximum(t_entry, 0.0) <= np.minimum(t_exit, 1.0)) & ~outside
 
 
 def _cosine_blend(ramp_steps: int, total_steps: int) -> np.ndarray:
@@ -112,7 +164,6 @@ class GraspRoutine:
         closing = hands[:, :2, 1] / np.maximum(np.linalg.norm(hands[:, :2, 1], axis=1, keepdims=True), 1e-9)
         reach_closing = np.abs(np.sum(reach[:, :2] * closing, axis=1))
         reach_lateral = np.abs(reach[:, 0] * closing[:, 1] - reach[:, 1] * closing[:, 0])
-        pushed = np.linalg.norm((s.object_poses()[:, :3] - s.object_start)[:, :2], axis=1)
         q_now, _ = s.joint_state()
         # [K, W, 7] arm targets: (a descent,) held while closing, then a cosine blend back to the initial
         # configuration.
@@ -151,6 +202,7 @@ class GraspRoutine:
         if len(descending):
             run(descending)
             grip(g.grip_force)
+        pushed = np.linalg.norm((s.object_poses()[:, :3] - s.object_start[:, :3])[:, :2], axis=1)
         held_0 = run(closing)
         s.check_finite(s.state_0.joint_q.numpy()[None], "joint positions")
         run(returning)
@@ -160,7 +212,13 @@ class GraspRoutine:
         offset = np.linalg.norm(held_1, axis=1)
         slip = np.linalg.norm(held_1 - held_0, axis=1)
         closed_offset = np.linalg.norm(held_0, axis=1)
-        success, reason = judge(lift, offset, closed_offset, pushed, cfg.min_lift, cfg.max_offset, PUSHED_AWAY)
+        between = self._between_pads()
+        if cfg.judgement == "held":
+            success, reason = judge_held(
+                lift, closed_offset, pushed, slip, between, cfg.min_lift, cfg.max_offset, cfg.max_slip, cfg.max_push
+            )
+        else:
+            success, reason = judge_lifted(lift, offset, closed_offset, pushed, cfg.min_lift, cfg.max_offset)
         s.episode_gains()
         return GraspOutcome(
             success=success,
@@ -173,6 +231,8 @@ class GraspRoutine:
             reach_lateral=reach_lateral,
             pushed=pushed,
             closed_offset=closed_offset,
+            between_pads=between,
+            posture_offset=np.linalg.norm(held_1 - self._requested_in_tool(), axis=1),
             reason=reason,
         )
 
@@ -227,6 +287,39 @@ class GraspRoutine:
                 s.recorder.frame()
         mj.store(s)
         return self._object_in_tool()
+
+    def _between_pads(self) -> np.ndarray:
+        """[W] bool: whether a segment across the jaw, from a point of one finger's pad to the same point
+        of the other's (a 3 x 5 grid over the pads), crosses the object's convex hull."""
+        s = self.stepper
+        g = s.gripper
+        x, z = np.meshgrid(np.linspace(-0.5, 0.5, 3) * g.finger_width, np.linspace(0.0, 1.0, 5) * g.finger_length)
+        pads = []  # per finger, the grid [K, 3] in the world [W, K, 3]: its inner face is its frame's y = 0
+        bq = s.state_0.body_q.numpy()[s.finger_body].astype(np.float64)  # [W, 2, 7]
+        for f, side in enumerate((1.0, -1.0)):
+            tilt = side * g.pad_tilt  # about the finger's x axis, as the URDF puts it
+            local = np.stack([x.ravel(), -np.sin(tilt) * z.ravel(), np.cos(tilt) * z.ravel()], axis=1)
+            rot = np.stack([matrix_from_quat(q[3:]) for q in bq[:, f]])
+            pads.append(np.einsum("wij,kj->wki", rot, local) + bq[:, f, None, :3])
+        obj = s.object_poses()
+        r_obj = np.stack([matrix_from_quat(q[3:]) for q in obj])
+        # Into each object's frame, where its hull's faces are.
+        a, b = (np.einsum("wji,wkj->wki", r_obj, p - obj[:, None, :3]) for p in pads)
+        hull = s.task.object_mesh.convex_hull
+        normals = np.asarray(hull.face_normals)
+        offsets = np.sum(normals * hull.vertices[hull.faces[:, 0]], axis=1)
+        return segments_cross_hull(a, b, normals, offsets).any(axis=1)
+
+    def _requested_in_tool(self) -> np.ndarray:
+        """[W, 3] the object's centre in the gripper frame of the requested grasping posture (planned on the
+        true object where it was placed) [m]."""
+        s = self.stepper
+        centre = s.task.object_mesh.bounds.mean(axis=0)
+        out = np.zeros((s.num_worlds, 3))
+        for w, (start, grasp) in enumerate(zip(s.object_start, s.true_grasps)):
+            c = start[:3] + matrix_from_quat(start[3:]) @ centre
+            out[w] = (np.linalg.inv(grasp.tool_pose) @ np.r_[c, 1.0])[:3]
+        return out
 
     def _object_in_tool(self) -> np.ndarray:
         """[W, 3] object centre in the tool frame [m]."""

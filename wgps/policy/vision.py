@@ -40,6 +40,7 @@ from wgps.ik import solve_tool_ik
 from wgps.policy.networks import VisionNet, images_to_tensor
 from wgps.scene.parts import expand_objects
 from wgps.scene.stage import load_task
+from wgps.seeds import stream
 from wgps.world import World, random_conditions
 
 #: Half-ranges [rad] of the random arm configurations around the initial pose.
@@ -48,6 +49,9 @@ ARM_SPREAD = np.array([0.25, 0.2, 0.25, 0.3, 0.3, 0.3, 1.0])
 #: joint-space path from the initial pose to the IK solution, plus REACH_NOISE x ARM_SPREAD noise).
 REACH_FRACTION = 0.5
 REACH_NOISE = 0.25
+#: The vision streams (:func:`wgps.seeds.stream` keys): the pre-training data set, its held-out split,
+#: and the images of :func:`check_objects`.
+DATASET_STREAM, SPLIT_STREAM, CHECK_STREAM = 0, 1, 2
 #: Half-range [m] of the random object placements.
 PLACE_SPREAD = 0.12
 #: The label's 6 points with each triple's finger points swapped (the gripper's 1 and 2, the grasping
@@ -56,19 +60,24 @@ FINGER_SWAP = [0, 2, 1, 3, 5, 4]
 
 
 def generate_dataset(
-    cfg: WorldConfig, n_images: int, out: Path, batch: int = 50, seed: int = 0, progress: bool = True
+    cfg: WorldConfig,
+    n_images: int,
+    out: Path,
+    batch: int = 50,
+    seed: int = 0,
+    progress: bool = True,
+    key: int = DATASET_STREAM,
 ) -> list[Path]:
     """Render ``n_images`` labelled images of ``cfg.vision.objects`` into .npz shards (one per object and
-    batch); returns the shards."""
+    batch), drawn from the vision stream ``key`` of ``seed`` (:mod:`wgps.seeds`); returns the shards."""
 
     out.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(seed)
+    rng = stream(seed, "vision", key)
     objects = expand_objects(cfg.vision.objects)
     per_object = [n_images // len(objects) + (i < n_images % len(objects)) for i in range(len(objects))]
     shards = []
     bar = None
     if progress:
-
         bar = tqdm(total=n_images, desc="rendering dataset", unit="img")
     for i, (name, count) in enumerate(zip(objects, per_object)):
         if count == 0:
@@ -169,8 +178,13 @@ def load_conv1(net, path: Path) -> None:
         conv1.weight.copy_(weight)
 
 
+def split_stream(seed: int) -> np.random.Generator:
+    """The stream that draws a vision training's held-out images (:func:`held_out_split`)."""
+    return stream(seed, "vision", SPLIT_STREAM)
+
+
 def held_out_split(n_images: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """(held-out, training) image indices: a tenth held out, drawn by ``rng`` (seeded with the config's seed)."""
+    """(held-out, training) image indices: a tenth held out, drawn by ``rng`` (:func:`split_stream`)."""
     order = rng.permutation(n_images)
     n_test = max(1, n_images // 10)
     return order[:n_test], order[n_test:]
@@ -199,9 +213,8 @@ def train_vision(
     :data:`FINGER_SWAP`); the ``*_swap_cm`` errors are measured so, the others in the label's order.
     """
 
-
     torch.manual_seed(seed)
-    rng = np.random.default_rng(seed)
+    rng = split_stream(seed)
     test, train = held_out_split(len(images), rng)
     n_test = len(test)
     net = VisionNet(images.shape[1])
@@ -231,7 +244,6 @@ def train_vision(
     losses = []
     epochs_iter = range(epochs)
     if progress:
-
         epochs_iter = tqdm(epochs_iter, desc="vision pre-training", unit="epoch")
     for _ in epochs_iter:
         rng.shuffle(train)
@@ -276,7 +288,6 @@ def label_points_in_view(cfg: WorldConfig, labels: np.ndarray, camera=None) -> n
     """[N, 6] bool: which of the 6 points of each label [N, 18] lie inside the image of ``camera`` (a
     :class:`~wgps.scene.stage.CameraSpec`; default: the stage's, read from ``cfg.scene``)."""
     if camera is None:
-
         camera = load_task(cfg.scene).camera
     return camera.in_view(labels.reshape(len(labels), 6, 3), cfg.camera.width / cfg.camera.height)
 
@@ -305,6 +316,7 @@ def dataset_dir(cfg: WorldConfig) -> Path:
         "stage": cfg.scene.stage,
         "stage_sha1": hashlib.sha1(stage_bytes).hexdigest(),
         "seed": cfg.seed,
+        "stream": ("vision", DATASET_STREAM),
     }
     scene["sim"].pop("graph_capture")  # how the substeps are launched changes no number
     dataset = (v.images, scene, ARM_SPREAD.tolist(), PLACE_SPREAD, v.objects, REACH_FRACTION, REACH_NOISE)
@@ -317,7 +329,6 @@ def pretrained_vision(cfg: WorldConfig, progress: bool = True):
     Both are kept under ``cfg.vision.dir``, named by a hash of the settings that make them, so
     every training set of a study reuses them. Returns (net, metrics, seconds spent now).
     """
-
 
     v = cfg.vision
     data_dir = dataset_dir(cfg)
@@ -371,10 +382,10 @@ def check_objects(
     never have seen), one row per object: mean gripper and object point errors (over the points in the
     image when ``vision.mask_unseen``) and the object's grasp centre error in the table plane [cm]."""
 
-
     ccfg = dataclasses.replace(cfg, vision=dataclasses.replace(cfg.vision, objects=objects))
-    # Another seed than the training set's: other placements and arm configurations.
-    shards = generate_dataset(ccfg, images * len(expand_objects(objects)), out, seed=cfg.seed + 1, progress=progress)
+    # Another stream than the training set's: other placements and arm configurations.
+    n = images * len(expand_objects(objects))
+    shards = generate_dataset(ccfg, n, out, seed=cfg.seed, progress=progress, key=CHECK_STREAM)
     # One read of the stage for every object's images: they share the camera.
     camera = load_task(cfg.scene).camera if cfg.vision.mask_unseen else None
     rows = []

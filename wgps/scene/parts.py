@@ -9,8 +9,10 @@ listed: ``wgps demo --objects parts-test`` and ``wgps evaluate --objects parts-t
 it, ``algorithm.objects = ["parts-dev"]`` trains on every part of it. Training and evaluation read this
 module at run time; it does not import the generator (manifold3d, trimesh).
 
-The ``dev`` and ``test`` sets (seeds 1 and 2, 2 per family) hold user-like parts: nuts, washers,
-flanges, bolts, gears, brackets and blobs. The ``primitives`` set (``parts-primitives``, seed 3, 4 per
+The ``dev`` and ``test`` sets (seeds 1 and 2; 7 per family in dev, enough to rank changes, 2 in test)
+hold user-like parts: nuts, washers, flanges, bolts, gears, brackets and blobs. Every tuning run uses
+``parts-dev``; ``parts-test`` is the sealed test split (:mod:`wgps.evaluate.splits`).
+The ``primitives`` set (``parts-primitives``, seed 3, 4 per
 family: cylinders, boxes and faceted balls) is what policies train on. The ``vision`` set
 (``parts-vision``, seed 4, 16 per family) holds more primitives of the same kinds, ranges and colours,
 for vision pre-training data sets that show more shapes and colours than the policies train on
@@ -39,7 +41,7 @@ ALL_FAMILIES = FAMILIES + PRIMITIVE_FAMILIES
 SET_SEEDS = {"dev": 1, "test": 2, "primitives": 3, "vision": 4}
 #: The families of each set, and its default count per family.
 SET_FAMILIES = {"dev": FAMILIES, "test": FAMILIES, "primitives": PRIMITIVE_FAMILIES, "vision": PRIMITIVE_FAMILIES}
-SET_COUNTS = {"dev": 2, "test": 2, "primitives": 4, "vision": 16}
+SET_COUNTS = {"dev": 7, "test": 2, "primitives": 4, "vision": 16}
 
 
 class PartError(WgpsError):

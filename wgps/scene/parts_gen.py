@@ -296,6 +296,9 @@ def standing(mesh):
 
 
 MIN_TIP_DEG = 10.0
+#: A part whose convex hull (what the simulator collides) tips at this angle [deg] or less is drawn again:
+#: one at 1.4 deg tumbled at rest.
+MIN_HULL_TIP_DEG = 5.0
 """A resting pose must tip at least this far [deg] before its centre of mass passes a support edge: the
 tilt the grasp table calls a tumble. Below it contact jitter at rest tips the part into another pose."""
 
@@ -396,6 +399,8 @@ def make_part(family: str, seed: int, index: int, name: str = "", tries: int = 1
         primitive = family in PRIMITIVE_FAMILIES
         mesh = standing(mesh) if primitive and family != "sphere" else rest(mesh)
         if not _fits(mesh, family):
+            continue
+        if tipping_angle(mesh.convex_hull) <= MIN_HULL_TIP_DEG:  # the hull the simulator uses would tumble
             continue
         v = float(mesh.volume)
         # Density range that keeps the mass inside MASS_RANGE (a hair inside, for the rounding).

@@ -147,6 +147,8 @@ class WorldModel:
         self.object_coords = np.array([w * nq + q_start[obj_joint] for w in range(W)])
         self.object_body = np.array([w * nb + obj_body for w in range(W)])
         self.hand_body = np.array([w * nb + hand for w in range(W)])
+        #: [W, 2] the finger bodies (the pads' frames: each pad's inner face, FINGER_JOINTS' order)
+        self.finger_body = np.array([[w * nb + single.joint_child[j] for j in finger_j] for w in range(W)])
         arts = self.model.articulation_count // W
         art_of_joint0 = single.joint_articulation[arm_j[0]]
         self._is_arm_articulation = [(a % arts) == art_of_joint0 for a in range(self.model.articulation_count)]

@@ -197,8 +197,8 @@ class Stepper(WorldModel):
         self.episode_gains()
         self.set_targets(None, self.gripper.stroke)
         self.t = 0
-        #: [W, 3] the objects' positions at the reset [m]
-        self.object_start = self.object_poses()[:, :3]
+        #: [W, 7] the objects' poses at the reset: position [m], quaternion (x, y, z, w)
+        self.object_start = self.object_poses()
         return self.state()
 
     def set_arm(self, q_arm: np.ndarray, finger_q: float | None = None):
