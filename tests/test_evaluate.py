@@ -212,6 +212,41 @@ def test_cell_keys_follow_what_the_outcome_depends_on(tmp_path):
     assert _key(load_config(WorldConfig, None, ["trajopt.kl_step=0.5"])) == base
 
 
+def test_a_cell_is_kept_with_its_trials_and_what_it_is(tmp_path):
+    """store() keeps a cell's trials and description in cells.json; a later evaluation reads them back,
+    and the counters say what was measured and what reused."""
+    cfg = load_config(WorldConfig, None, ["scene.object=cube"])
+    settings = {"trials": 2, "seed": 0, "split": "dev", "spread_m": 0.05}
+    path = tmp_path / "cells.json"
+    cache = CellCache(path)
+    trials = ObjectTrials(cfg, np.zeros((2, 3)), cache, settings)
+    key = trials.cell_key("policy", "abc", 0.03)
+    assert trials.cached(key) is None and cache.reused == 0
+    got = [{"success": True, "reason": "held"}, {"success": False, "reason": "missed"}]
+    trials.store(key, "policy", 0.03, got)
+    trials.store(trials.cell_key("planner", "planner", None), "planner", None, got[:1])
+    assert cache.measured == 2
+    again = CellCache(path)
+    assert again.get(key) == got and again.get(key) == got and again.reused == 2 and again.measured == 0
+    stored = json.loads(path.read_text())[key]
+    assert stored == {"variant": "policy", "object": "cube", "offset_m": 0.03, **settings, "trials": got}
+    assert CellCache(path, fresh=True).get(key) is None
+
+
+def test_a_key_does_not_depend_on_the_order_of_the_settings():
+    settings = {"trials": 2, "seed": 0, "split": "dev"}
+    assert _key(settings=settings) == _key(settings=dict(reversed(settings.items())))
+
+
+def test_a_stage_that_names_no_file_is_keyed_by_its_name():
+    import dataclasses
+
+    cfg = load_config(WorldConfig)
+    missing = dataclasses.replace(cfg, scene=dataclasses.replace(cfg.scene, stage="no/such/stage.usda"))
+    assert cells._stage_digest(missing) == "no/such/stage.usda"
+    assert cells._stage_digest(cfg) == cells.usd_digest(PROJECT_ROOT / cfg.scene.stage)
+
+
 def test_an_edited_mesh_file_is_measured_again(tmp_path):
     import trimesh
 
@@ -297,6 +332,49 @@ def test_a_part_of_a_set_and_what_a_usd_file_references_are_keyed_by_content(tmp
     before = cells.object_digest(str(outer))
     inner.write_text(inner.read_text().replace("0.1", "0.3"))
     assert cells.object_digest(str(outer)) != before
+    # ...moved with what it references, the same object; a reference to no file keys by its text
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    for f in (inner, outer):
+        (moved / f.name).write_bytes(f.read_bytes())
+    assert cells.object_digest(str(moved / "outer.usda")) == cells.object_digest(str(outer))
+    (moved / "inner.usda").unlink()
+    lost = cells.object_digest(str(moved / "outer.usda"))
+    assert lost != cells.object_digest(str(outer))
+    (moved / "outer.usda").write_text(outer.read_text().replace("./inner.usda", "./other.usda"))
+    assert cells.object_digest(str(moved / "outer.usda")) != lost
+
+
+def test_a_gltf_object_is_keyed_with_its_buffers(tmp_path):
+    """A .gltf's geometry lives in its buffer files: editing one is another object; an embedded (data:)
+    buffer is in the file itself. A .glb or .stl keys by its bytes alone."""
+    (tmp_path / "mesh.bin").write_bytes(b"\x00" * 64)
+    gltf = tmp_path / "part.gltf"
+    gltf.write_text(json.dumps({"asset": {"version": "2.0"}, "buffers": [{"uri": "mesh.bin", "byteLength": 64}]}))
+    base = cells.object_digest(str(gltf))
+    assert cells._gltf_buffers(gltf) == [tmp_path / "mesh.bin"]
+    (tmp_path / "mesh.bin").write_bytes(b"\x01" * 64)
+    assert cells.object_digest(str(gltf)) != base
+    embedded = tmp_path / "embedded.gltf"
+    embedded.write_text(json.dumps({"buffers": [{"uri": "data:application/octet-stream;base64,AAAA"}, "x", {}]}))
+    assert cells._gltf_buffers(embedded) == []
+    assert cells._gltf_buffers(tmp_path / "nothing.gltf") == [] and cells._gltf_buffers(tmp_path / "mesh.bin") == []
+    bare = tmp_path / "bare.gltf"  # no buffers at all, or a buffer without a file
+    bare.write_text(json.dumps({"asset": {"version": "2.0"}}))
+    assert cells._gltf_buffers(bare) == [] and cells.object_digest(str(bare)) != base
+    bare.write_text(json.dumps({"buffers": [{"byteLength": 4}]}))
+    assert cells._gltf_buffers(bare) == []
+    # the same bytes under another suffix are not read as glTF: the buffer's edit does not reach them
+    stl = tmp_path / "part.stl"
+    stl.write_bytes(gltf.read_bytes())
+    before = cells.object_digest(str(stl))
+    (tmp_path / "mesh.bin").write_bytes(b"\x02" * 64)
+    assert cells.object_digest(str(stl)) == before and cells.object_digest(str(gltf)) != base
+    upper = tmp_path / "PART.GLTF"  # the suffix in any case
+    upper.write_bytes(gltf.read_bytes())
+    before = cells.object_digest(str(upper))
+    (tmp_path / "mesh.bin").write_bytes(b"\x03" * 64)
+    assert cells.object_digest(str(upper)) != before
 
 
 def test_the_stage_file_is_keyed_by_content(tmp_path):

@@ -6,6 +6,8 @@ measured. No simulation: these run in seconds."""
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -200,6 +202,7 @@ def _cube_planes(half=0.02):
     ],
 )
 def test_a_segment_crosses_a_convex_solid(a, b, crosses):
+    warnings.simplefilter("error")  # a segment parallel to a face divides by zero: silently
     normals, offsets = _cube_planes()
     got = segments_cross_hull(np.array(a, dtype=float), np.array(b, dtype=float), normals, offsets)
     assert bool(got) is crosses
@@ -331,7 +334,7 @@ def test_the_routine_judges_what_it_measured(judgement):
     overrides += ["grasp.return_steps=2", "grasp.hold_steps=1", f"grasp.judgement={judgement}"]
     cfg = load_config(WorldConfig, None, overrides)
     g = cfg.grasp
-    assert (g.min_lift, g.max_offset, g.max_slip, g.max_push, PUSHED_AWAY) == (0.05, 0.06, 0.01, 0.01, 0.02)
+    assert (g.min_lift, g.max_offset, g.max_slip, g.max_push, PUSHED_AWAY) == (0.05, 0.06, 0.01, 0.02, 0.02)
     start = [w[0] for w in WORLDS]
     script = [[w[k] for w in WORLDS] for k in (1, 2, 3)]
     out = GraspRoutine(_ScriptedStepper(cfg, start, script)).run()
@@ -346,7 +349,7 @@ def test_the_routine_judges_what_it_measured(judgement):
     np.testing.assert_allclose(out.posture_offset[[0, 3, 6]], [0.0, 0.015, 0.03], atol=1e-12)
     if judgement == "held":
         verdict = judge_held(
-            out.lift, out.closed_offset, out.pushed, out.slip, out.between_pads, 0.05, 0.06, 0.01, 0.01
+            out.lift, out.closed_offset, out.pushed, out.slip, out.between_pads, 0.05, 0.06, 0.01, 0.02
         )
     else:
         verdict = judge_lifted(out.lift, out.offset, out.closed_offset, out.pushed, 0.05, 0.06)

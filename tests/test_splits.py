@@ -12,7 +12,7 @@ import pytest
 
 from wgps.config import PROJECT_ROOT
 from wgps.errors import WgpsError
-from wgps.evaluate.splits import SPLITS
+from wgps.evaluate.splits import COLOURS, PLACEMENTS, POSE_ERRORS, SPLITS
 from wgps.scene.parts import expand_objects
 from wgps.seeds import PURPOSES, generator, seed_key, stream
 from wgps.world import random_conditions
@@ -33,8 +33,9 @@ def test_streams_of_different_purposes_share_no_draws():
     words = seed_key(3, "training", 3, 1, 0)
     assert words == (3, PURPOSES["training"], 3, 1, 0)
     assert np.array_equal(generator(words).uniform(size=5), stream(3, "training", 3, 1, 0).uniform(size=5))
-    with pytest.raises(ValueError, match="purpose"):
+    with pytest.raises(ValueError) as err:
         seed_key(0, "tuning")
+    assert str(err.value) == "unknown random-stream purpose 'tuning' (one of training, vision, dev, test)"
 
 
 def test_dev_and_test_place_the_trials_apart():
@@ -44,9 +45,23 @@ def test_dev_and_test_place_the_trials_apart():
     old = random_conditions(20, 0.05, np.random.default_rng(0))  # the placements every earlier result used
     assert not np.isin(a, b).any() and not np.isin(a, old).any() and not np.isin(b, old).any()
     assert np.array_equal(a, random_conditions(20, 0.05, dev.placements_rng(0)))
-    # each offset's pose errors, and the colours, from streams of their own
-    e1, e2 = (dev.pose_error_rng(0, o).uniform(size=3) for o in (0.01, 0.02))
-    assert not np.isin(e1, e2).any() and not np.isin(e1, dev.colours_rng(0).uniform(size=3)).any()
+    # placements, colours and each offset's pose errors from streams of their own: the split's purpose and
+    # its documented keys (0.1 mm apart)
+    draws = {
+        "placements": (dev.placements_rng(0), stream(0, "dev", PLACEMENTS)),
+        "colours": (dev.colours_rng(0), stream(0, "dev", COLOURS)),
+        "1 cm": (dev.pose_error_rng(0, 0.01), stream(0, "dev", POSE_ERRORS, 100)),
+        "3 cm": (dev.pose_error_rng(0, 0.03), stream(0, "dev", POSE_ERRORS, 300)),
+        "3.04 cm": (dev.pose_error_rng(0, 0.0304), stream(0, "dev", POSE_ERRORS, 304)),
+    }
+    got = {}
+    for name, (rng, expected) in draws.items():
+        got[name] = rng.uniform(size=5)
+        assert np.array_equal(got[name], expected.uniform(size=5)), name
+    names = list(got)
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            assert not np.isin(got[a], got[b]).any(), (a, b)
 
 
 def test_dev_refuses_the_sealed_test_objects_wherever_they_are(tmp_path):

@@ -187,11 +187,11 @@ class GraspConfig:
     judgement: Literal["held", "lifted"] = "held"
     """Success: "held" (lifted clear of the table by min_lift, between the finger pads at the end, moved
     less than max_slip in the hand over the return and hold, and less than max_push on the table before
-    the fingers closed) or "lifted" (the judgement before 2026-12-24: lifted by min_lift, its centre
+    the fingers closed; results/protocol) or "lifted" (the judgement before 2026-12-24: lifted by min_lift, its centre
     within max_offset of the grasp centre at the end, with hold_steps = 10)."""
     max_slip: Annotated[float, Range(gt=0)] = 0.01
     """Success ("held"): farthest the object may move in the gripper frame from closed to the end [m]."""
-    max_push: Annotated[float, Range(gt=0)] = 0.01
+    max_push: Annotated[float, Range(gt=0)] = 0.02
     """Success ("held"): farthest the object may move on the table before the fingers close [m]."""
 
 

@@ -132,8 +132,8 @@ def segments_cross_hull(a: np.ndarray, b: np.ndarray, normals: np.ndarray, offse
     rate = d @ normals.T  # [..., F] how fast the segment moves along it
     with np.errstate(divide="ignore", invalid="ignore"):
         t = room / rate
-    t_exit = np.min(np.where(rate > 0, t, np.inf), axis=-1, initial=np.inf)
-    t_entry = np.max(np.where(rate < 0, t, -np.inf), axis=-1, initial=-np.inf)
+    t_exit = np.min(np.where(rate > 0, t, np.inf), axis=-1)
+    t_entry = np.max(np.where(rate < 0, t, -np.inf), axis=-1)
     outside = np.any((rate == 0) & (room < 0), axis=-1)  # parallel to a face, on its outer side
     return (np.maximum(t_entry, 0.0) <= np.minimum(t_exit, 1.0)) & ~outside
 
