@@ -273,6 +273,23 @@ def test_mutated_task_stage(tmp_path_factory, text):
     load_and_validate(path)
 
 
+@pytest.mark.parametrize(
+    "line", ["float3[] xformOp:translate = [(0, 0, 0.025)]", "kilogramsPerUnit xformOp:translate = (0, 0, 0.025)"]
+)
+def test_an_object_whose_transform_usd_cannot_evaluate_is_one_line(tmp_path, line):
+    """Found by a fresh draw of the mutation test below (a swap of two words, about 1 in 1500 of its
+    examples): an xformOp of the wrong value type on the object's geom raised pxr's own error through
+    ``--scene.object``, while the same file referenced by a stage gave one line."""
+    text = (OBJECTS_DIR / "cube.usda").read_text()
+    assert "double3 xformOp:translate = (0, 0, 0.025)" in text
+    obj = tmp_path / "cube.usda"
+    obj.write_text(text.replace("double3 xformOp:translate = (0, 0, 0.025)", line))
+    with pytest.raises(SceneError) as err:
+        scene_stage.load_task(SceneConfig(object=str(obj)))
+    assert str(err.value).startswith(f"object {obj}: /World/Object/geom: USD cannot evaluate its transform: USD: ")
+    assert "\n" not in str(err.value)
+
+
 @settings(max_examples=60, **FUZZ)
 @given(name=st.sampled_from(["cube", "cylinder", "sphere"]), data=st.data())
 def test_mutated_object_file(tmp_path_factory, name, data):

@@ -29,7 +29,14 @@ from wgps.scene.prims import (
     table_range,
     world_matrix,
 )
-from wgps.scene.validate import camera_problems, light_problems, object_problems, physics_problems, validate_stage
+from wgps.scene.validate import (
+    camera_problems,
+    light_problems,
+    object_problems,
+    physics_problems,
+    transform_problems,
+    validate_stage,
+)
 
 
 @dataclass
@@ -172,8 +179,12 @@ def load_task(scene_cfg: SceneConfig) -> TaskScene:
     if problems:
         raise SceneError(f"{path}: " + "; ".join(problems))
     object_name, object_source = _substitute_object(stage, scene_cfg)
-    # The substituted object is checked as the stage's own object was.
+    # The substituted object is checked as the stage's own object was: its transforms first (an xformOp of
+    # the wrong value type raises in pxr wherever a transform is computed).
     what = f"object {object_source}"
+    problems, evaluable = transform_problems(stage)
+    if not evaluable:
+        raise SceneError(f"{what}: " + "; ".join(problems))
     problems, mesh, mass = object_problems(stage, what)
     problems += [f"{what}: {p}" for p in physics_problems(Usd.PrimRange(stage.GetPrimAtPath(OBJECT_PRIM)))]
     if problems:

@@ -160,7 +160,7 @@ def physics_problems(prims) -> list[str]:
     return problems
 
 
-def _transform_problems(stage) -> tuple[list[str], bool]:
+def transform_problems(stage) -> tuple[list[str], bool]:
     """A non-finite world transform, on the topmost prim that has one (its descendants inherit it);
     and whether USD can evaluate every transform (an xformOp of the wrong value type raises in pxr,
     wherever a transform or a bound is computed, so the other checks cannot run)."""
@@ -223,8 +223,8 @@ def validate_stage(stage, path: Path | str = "") -> list[str]:
         problems.append(f"kilogramsPerUnit is {kpu}, wgps scenes are authored in kilograms (1.0)")
     if UsdGeom.GetStageUpAxis(stage) != UsdGeom.Tokens.z:
         problems.append("upAxis must be Z")
-    transform_problems, evaluable = _transform_problems(stage)
-    problems += transform_problems
+    unevaluable, evaluable = transform_problems(stage)
+    problems += unevaluable
     if not evaluable:
         return problems
     cams = stage_cameras(stage)
