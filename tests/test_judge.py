@@ -320,6 +320,12 @@ WORLDS = [
     ([0, 0, 0.0], [0.005, 0.0, 0.0], FAR, FAR, "missed", "missed"),
     ([0.03, 0, 0.06], AT_HAND, AT_HAND, AT_HAND, "pushed away", "held"),  # pushed 3 cm, then held
     ([0, 0, 0.06], AT_HAND, AT_HAND, [0.04, 0.0, 0.06], "dropped on return", "held"),  # beside the pads, 4 cm off
+    # the pads' edges: 3.5 cm wide (the cube's near face 1 mm inside, then 1 mm outside), 8 cm long (its
+    # bottom face 1 mm below the fingertips, then 1 mm above)
+    ([0, 0, 0.06], AT_HAND, AT_HAND, [0.0365, 0.0, 0.06], "moved in hand", "held"),
+    ([0, 0, 0.06], AT_HAND, AT_HAND, [0.0385, 0.0, 0.06], "dropped on return", "held"),
+    ([0, 0, 0.06], AT_HAND, AT_HAND, [0.0, 0.0, 0.099], "moved in hand", "held"),
+    ([0, 0, 0.06], AT_HAND, AT_HAND, [0.0, 0.0, 0.101], "dropped on return", "held"),
 ]
 
 
@@ -341,10 +347,12 @@ def test_the_routine_judges_what_it_measured(judgement):
     expected = [w[4] if judgement == "held" else w[5] for w in WORLDS]
     assert out.reason.tolist() == expected, dict(lift=out.lift, offset=out.offset, slip=out.slip)
     assert out.success.tolist() == [r == "held" for r in expected]
-    np.testing.assert_allclose(out.lift, [0.06, 0.06, 0.01, 0.075, 0.0, 0.0, 0.06, 0.06], atol=1e-12)
-    np.testing.assert_allclose(out.pushed, [0.0, 0.0, 0.0, 0.0, 0.03, 0.005, 0.03, 0.0], atol=1e-12)
-    np.testing.assert_allclose(out.slip, [0.0, 0.08, 0.05, 0.015, 0.0, 0.0, 0.0, 0.04], atol=1e-12)
-    assert out.between_pads.tolist() == [True, False, True, True, False, False, True, False]
+    np.testing.assert_allclose(out.lift, [0.06, 0.06, 0.01, 0.075, 0.0, 0.0, 0.06, 0.06, 0.06, 0.06, 0.099, 0.101])
+    np.testing.assert_allclose(out.pushed, [0.0, 0.0, 0.0, 0.0, 0.03, 0.005, 0.03, 0.0, 0, 0, 0, 0], atol=1e-12)
+    slips = [0.0, 0.08, 0.05, 0.015, 0.0, 0.0, 0.0, 0.04, 0.0365, 0.0385, 0.039, 0.041]
+    np.testing.assert_allclose(out.slip, slips, atol=1e-12)
+    between = [True, False, True, True, False, False, True, False, True, False, True, False]
+    assert out.between_pads.tolist() == between
     # the requested posture puts the cube's centre at the grasp centre where it started
     np.testing.assert_allclose(out.posture_offset[[0, 3, 6]], [0.0, 0.015, 0.03], atol=1e-12)
     if judgement == "held":
