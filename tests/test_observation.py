@@ -33,6 +33,8 @@ def test_pose_error_moves_the_observed_target_not_the_true_one(world):
     cond = np.array([[0.0, 0.0, 0.0], [0.02, -0.01, 0.4]])
     x_true = world.reset(cond)
     assert not world.misled and np.array_equal(world.observation(x_true), x_true)
+    assert world.observation(x_true) is x_true  # the state computed already is the observation
+    np.testing.assert_array_equal(world.observation(), x_true)  # ...and without it, the state again
     error = np.array([[0.03, 0.0, 0.0], [0.0, 0.0, 0.0]])
     x = world.reset(cond, object_pose_error=error, yaw_error=np.array([0.0, 0.3]))
     assert world.misled
