@@ -14,13 +14,13 @@ evaluated on either split; a tuning run should not use it.
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from functools import cache
 
 import numpy as np
 
 from wgps.errors import WgpsError
+from wgps.evaluate.cache import file_digest
 from wgps.scene.objects import object_file
 from wgps.scene.parts import part_set
 from wgps.seeds import stream
@@ -59,7 +59,7 @@ class Split:
         sealed = _sealed_digests()
         for spec in objects:
             path = object_file(spec)
-            if path.is_file() and _digest(path) in sealed:
+            if path.is_file() and file_digest(path) in sealed:
                 raise WgpsError(
                     f"{spec}: a test-split object, sealed for the study (wgps study); tune on the dev split "
                     f"(parts-dev, cylinder, cube, sphere), or evaluate it with --split test"
@@ -72,10 +72,6 @@ SPLITS = {
 }
 
 
-def _digest(path) -> str:
-    return hashlib.sha1(path.read_bytes()).hexdigest()
-
-
 @cache
 def _sealed_digests() -> frozenset[str]:
     """The content digests of the sealed objects' files: the test parts (their USD and mesh files) and the
@@ -83,4 +79,4 @@ def _sealed_digests() -> frozenset[str]:
     files = [object_file(name) for name in NOVEL_OBJECTS]
     for usd in part_set("parts-test"):
         files += [usd, usd.with_suffix(".stl")]
-    return frozenset(_digest(f) for f in files if f.is_file())
+    return frozenset(file_digest(f) for f in files if f.is_file())

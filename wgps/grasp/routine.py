@@ -314,24 +314,20 @@ class GraspRoutine:
         """[W, 3] the object's centre in the gripper frame of the requested grasping posture (planned on the
         true object where it was placed) [m]."""
         s = self.stepper
-        centre = s.task.object_mesh.bounds.mean(axis=0)
-        out = np.zeros((s.num_worlds, 3))
-        for w, (start, grasp) in enumerate(zip(s.object_start, s.true_grasps)):
-            c = start[:3] + matrix_from_quat(start[3:]) @ centre
-            out[w] = (np.linalg.inv(grasp.tool_pose) @ np.r_[c, 1.0])[:3]
-        return out
+        return self._centre_in(np.stack([g.tool_pose for g in s.true_grasps]), s.object_start)
 
     def _object_in_tool(self) -> np.ndarray:
         """[W, 3] object centre in the tool frame [m]."""
         s = self.stepper
-        tools = s.hand_poses()
-        obj = s.object_poses()
-        centre = s.task.object_mesh.bounds.mean(axis=0)
-        out = np.zeros((s.num_worlds, 3))
-        for w in range(s.num_worlds):
-            r = matrix_from_quat(obj[w, 3:])
-            c = obj[w, :3] + r @ centre
-            out[w] = (np.linalg.inv(tools[w]) @ np.r_[c, 1.0])[:3]
+        return self._centre_in(s.hand_poses(), s.object_poses())
+
+    def _centre_in(self, frames: np.ndarray, objects: np.ndarray) -> np.ndarray:
+        """[W, 3] the centre of the objects at poses ``objects: [W, 7]`` in the frames ``frames: [W, 4, 4]`` [m]."""
+        centre = self.stepper.task.object_mesh.bounds.mean(axis=0)
+        out = np.zeros((len(objects), 3))
+        for w, (frame, pose) in enumerate(zip(frames, objects)):
+            c = pose[:3] + matrix_from_quat(pose[3:]) @ centre
+            out[w] = (np.linalg.inv(frame) @ np.r_[c, 1.0])[:3]
         return out
 
     def _object_bottom(self) -> np.ndarray:
