@@ -319,12 +319,13 @@ def test_config_imports_only_errors_from_wgps():
 
     package = Path(wgps.config.__file__).parent
     files = sorted(package.glob("*.py"))
-    assert {f.name for f in files} == {"__init__.py", "schema.py", "retired.py", "load.py", "reference.py"}
+    assert {f.name for f in files} == {"__init__.py", "fields.py", "schema.py", "retired.py", "load.py", "reference.py"}
     for path in files:
         wgps_imports = {m for m in _imported_modules(path) if m.split(".")[0] == "wgps"}
         assert wgps_imports - {"wgps.errors"} <= {f"wgps.config.{f.stem}" for f in files}, path.name
     # The schema reads no files: no TOML parser, and nothing of the loader's.
-    assert _imported_modules(package / "schema.py") & {"tomllib", "tomli", "wgps.config.load"} == set()
+    for name in ("fields.py", "schema.py"):
+        assert _imported_modules(package / name) & {"tomllib", "tomli", "wgps.config.load"} == set(), name
     assert wgps.cost.CostConfig is wgps.config.CostConfig and wgps.trajopt.TrajOptConfig is wgps.config.TrajOptConfig
 
 

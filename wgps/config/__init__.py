@@ -19,6 +19,7 @@ from __future__ import annotations
 import importlib
 import typing
 
+from wgps.config.fields import ConfigError, Range
 from wgps.config.reference import config_help, config_markdown, retired_markdown
 from wgps.config.retired import ANY_VALUE, RETIRED_KEYS, Retired
 from wgps.config.schema import (
@@ -26,13 +27,11 @@ from wgps.config.schema import (
     PROJECT_ROOT,
     AlgorithmConfig,
     CameraConfig,
-    ConfigError,
     CostConfig,
     DynamicsConfig,
     GraspConfig,
     GripperConfig,
     PolicyConfig,
-    Range,
     SceneConfig,
     SimConfig,
     TrajOptConfig,

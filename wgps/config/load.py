@@ -20,8 +20,9 @@ import typing
 from pathlib import Path
 from typing import Literal
 
+from wgps.config.fields import ConfigError, _field_types, _show, _type_name
 from wgps.config.retired import ANY_VALUE, RETIRED_KEYS
-from wgps.config.schema import PROJECT_ROOT, ConfigError, _field_types, _show, _type_name
+from wgps.config.schema import PROJECT_ROOT
 
 T = typing.TypeVar("T")
 

@@ -15,8 +15,9 @@ import re
 import textwrap
 import typing
 
+from wgps.config.fields import _field_types, _ranges, _type_name
 from wgps.config.retired import ANY_VALUE, RETIRED_KEYS
-from wgps.config.schema import WorldConfig, _field_types, _ranges, _type_name
+from wgps.config.schema import WorldConfig
 
 #: How to regenerate each generated page (the docs test names it when a page is stale).
 CONFIG_MD_COMMAND = "wgps config --markdown > docs/config.md"
