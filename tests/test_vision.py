@@ -155,8 +155,42 @@ def test_rendered_dataset(tmp_path, one_torch_thread):
     assert trained["test_gripper_error_cm"] < untrained["test_gripper_error_cm"]
     # --check: the net on new images of objects it never saw, one row per object, batches merged.
     rows = check_objects(net, cfg, ["nut", "sphere"], 3, tmp_path / "check", progress=False)
-    assert [(r["object"], r["images"]) for r in rows] == [("nut", 3), ("sphere", 3)]
+    assert [(r["object"], r["images"]) for r in rows] == [("nut", 3), ("sphere", 3), ("all", 6)]
     assert all(0 < r["object_centre_xy_cm"] <= r["object_error_cm"] + 1e-6 for r in rows)
+    assert rows[2]["object_error_cm"] == pytest.approx((rows[0]["object_error_cm"] + rows[1]["object_error_cm"]) / 2)
+
+
+@pytest.mark.slow
+def test_policy_images_are_the_rollouts_with_their_true_labels(tmp_path, one_torch_thread):
+    """--check-policy: a policy's own images, labelled like the data set (its gripper points at each kept step
+    and the posture's points on the true object), measured per object and per phase of the rollout."""
+    from wgps.policy.networks import PolicyNet, VisionNet
+    from wgps.policy.policy import GaussianPolicy
+    from wgps.policy.vision import PHASES, POLICY_STEPS, policy_images, shard_errors
+    from wgps.world import World
+
+    cfg = load_config(WorldConfig)
+    policy = GaussianPolicy(PolicyNet(cfg.camera.height))
+    shards = policy_images(policy, cfg, ["cube"], 2, tmp_path / "own", colour_share=0.0, progress=False)
+    recoloured = policy_images(policy, cfg, ["cube"], 2, tmp_path / "colour", colour_share=1.0, progress=False)
+    with np.load(shards[0]) as z, np.load(recoloured[0]) as c:
+        images, labels, steps = z["images"], z["labels"], z["step"]
+        assert c["labels"].shape == labels.shape and not np.array_equal(c["images"], images)
+    n = len(POLICY_STEPS)
+    assert images.shape == (2 * n, 150, 150, 3) and steps.tolist() == 2 * list(POLICY_STEPS)
+    # The object's points are the true posture's, the same at every step of a rollout.
+    objects = labels[:, 9:].reshape(2, n, 9)
+    assert np.ptp(objects, axis=1).max() < 1e-6 and np.abs(objects[0, 0] - objects[1, 0]).max() > 1e-3
+    # The first kept step is the reset: the gripper points are the hand's there (the arm's initial pose).
+    world = World(cfg, num_worlds=1)
+    world.reset(np.zeros((1, 3)))
+    start = world.points_at(world.hand_poses()).reshape(9)
+    assert np.abs(labels[0, :9] - start).max() < 1e-4 and np.abs(labels[n, :9] - start).max() < 1e-4
+    # The policy moved the arm between kept steps, so the gripper labels change along a rollout.
+    assert np.ptp(labels[:n, :9], axis=0).max() > 1e-3
+    rows = shard_errors(VisionNet(cfg.camera.height), cfg, shards)
+    assert [r["object"] for r in rows] == ["cube", "all", *(name for name, _, _ in PHASES)]
+    assert sum(r["images"] for r in rows[2:]) == rows[1]["images"] == 2 * n
 
 
 def test_random_colours_are_a_share_of_any_colour():

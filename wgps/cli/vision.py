@@ -1,12 +1,17 @@
 """Render the vision data set and pre-train the conv net; measure it on new parts or per object.
 
     wgps vision [--config configs/world.toml] [--images 3000] [--epochs 40] [--out DIR] [--seed N]
-                [--check duck,nut,path/to/part.stl] [--errors DATASET] [--section.key VALUE ...]
+                [--check duck,nut,path/to/part.stl] [--check-policy POLICY [--rollouts 4] [--check-colours 1]]
+                [--errors DATASET] [--section.key VALUE ...]
 
 Without ``--errors``: the data set and the net of the config (``vision.*``), made once and kept under
 ``vision.dir`` (``--out``), as training makes them; its held-out errors are printed. ``--check``
 then measures the net on freshly rendered images of other objects (names, mesh paths, part sets: parts
-it may never have seen), ``--check-images`` each.
+it may never have seen), ``--check-images`` each. ``--check-policy POLICY`` measures it instead on the
+images a policy sees while it acts: ``--rollouts`` noise-free rollouts of that policy per ``--check``
+object (default: the dev split's primitives and ``parts-dev``), a ``--check-colours`` share in a random
+colour as in training, every 6th step kept; the table adds rows per phase of the rollout (start, reach, at
+the grasp), where the arm comes over the object and the fingers in front of it.
 
 ``--errors DATASET`` (a data set folder, ``runs/vision/dataset_<hash>``) instead measures where the
 nets already trained on it err, on the held-out tenth of the data set their training left out (the
@@ -46,6 +51,18 @@ def add_arguments(p) -> None:
         "duck,nut,mechanical_part or your own part",
     )
     p.add_argument("--check-images", type=int, default=50, help="images per checked object")
+    p.add_argument(
+        "--check-policy",
+        type=Path,
+        default=None,
+        metavar="POLICY",
+        help="check on the images of this policy's own rollouts instead (a policy.pt or its run folder), on the "
+        "--check objects (default: the dev split's primitives and parts-dev)",
+    )
+    p.add_argument("--rollouts", type=int, default=4, help="--check-policy: rollouts per object")
+    p.add_argument(
+        "--check-colours", type=float, default=1.0, help="--check-policy: share of the rollouts in a random colour"
+    )
     p.add_argument(
         "--errors",
         type=Path,
@@ -93,18 +110,31 @@ def run(args) -> int:
         + f"({metrics['images']} images; dataset {seconds['dataset']:.0f} s, training "
         f"{metrics['train_seconds']:.0f} s); kept in {cfg.vision.dir}"
     )
-    if args.check:
+    rows = None
+    if args.check_policy is not None:
+        # deferred: as above
+        from wgps.policy.policy import load_policy
+        from wgps.policy.vision import policy_images, shard_errors
+
+        policy, _ = load_policy(args.check_policy)
+        objects = (args.check or "cylinder,cube,sphere,parts-dev").split(",")
+        with tempfile.TemporaryDirectory() as tmp:
+            shards = policy_images(policy, cfg, objects, args.rollouts, Path(tmp), args.check_colours)
+            rows = shard_errors(net, cfg, shards)
+    elif args.check:
         with tempfile.TemporaryDirectory() as tmp:
             rows = check_objects(net, cfg, args.check.split(","), args.check_images, Path(tmp))
+    if rows:
         print(
             "| object | images | gripper error [cm] | object error [cm] | object error, either finger order [cm] "
-            "| object centre, table plane [cm] |"
+            "| object centre, table plane [cm] | its 90th percentile [cm] |"
         )
-        print("|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|")
         for r in rows:
             print(
                 f"| {r['object']} | {r['images']} | {r['gripper_error_cm']:.2f} | {r['object_error_cm']:.2f} "
-                f"| {r['object_error_swap_cm']:.2f} | {r['object_centre_xy_cm']:.2f} |"
+                f"| {r['object_error_swap_cm']:.2f} | {r['object_centre_xy_cm']:.2f} "
+                f"| {r['object_centre_xy_p90_cm']:.2f} |"
             )
     return 0
 

@@ -23,7 +23,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import io
-import itertools
 import json
 import math
 import time
@@ -34,14 +33,16 @@ import torch
 from tqdm import tqdm
 
 from wgps.config import WorldConfig, resolve_path, to_dict, with_object
+from wgps.cost import EEF
 from wgps.errors import WgpsError
 from wgps.files import atomic_write
 from wgps.ik import solve_tool_ik
 from wgps.policy.networks import VisionNet, images_to_tensor
+from wgps.sampling import sample
 from wgps.scene.parts import expand_objects
 from wgps.scene.stage import load_task
 from wgps.seeds import stream
-from wgps.world import World, random_conditions
+from wgps.world import World, random_colours, random_conditions
 
 #: Half-ranges [rad] of the random arm configurations around the initial pose.
 ARM_SPREAD = np.array([0.25, 0.2, 0.25, 0.3, 0.3, 0.3, 1.0])
@@ -50,8 +51,10 @@ ARM_SPREAD = np.array([0.25, 0.2, 0.25, 0.3, 0.3, 0.3, 1.0])
 REACH_FRACTION = 0.5
 REACH_NOISE = 0.25
 #: The vision streams (:func:`wgps.seeds.stream` keys): the pre-training data set, its held-out split,
-#: and the images of :func:`check_objects`.
-DATASET_STREAM, SPLIT_STREAM, CHECK_STREAM = 0, 1, 2
+#: the images of :func:`check_objects`, and the rollouts of :func:`policy_images`.
+DATASET_STREAM, SPLIT_STREAM, CHECK_STREAM, POLICY_STREAM = 0, 1, 2, 3
+#: Time steps of a policy's rollout whose images :func:`policy_images` keeps: every 6th, and the last.
+POLICY_STEPS = (*range(0, 100, 6), 99)
 #: Half-range [m] of the random object placements.
 PLACE_SPREAD = 0.12
 #: The label's 6 points with each triple's finger points swapped (the gripper's 1 and 2, the grasping
@@ -113,6 +116,57 @@ def generate_dataset(
     if bar:
         bar.close()
     (out / "complete.json").write_text(json.dumps({"images": n_images, "shards": [p.name for p in shards]}))
+    return shards
+
+
+def policy_images(
+    policy,
+    cfg: WorldConfig,
+    objects: list[str],
+    per_object: int,
+    out: Path,
+    colour_share: float = 1.0,
+    spread: float = 0.05,
+    progress: bool = True,
+) -> list[Path]:
+    """Images of ``policy``'s own noise-free rollouts with their true labels, as .npz shards like
+    :func:`generate_dataset`'s (plus ``step`` [N], each image's time step, :data:`POLICY_STEPS`).
+
+    ``per_object`` rollouts of each of ``objects`` at placements like the evaluation's (offsets up to
+    ``spread`` m, any yaw), a ``colour_share`` of them in a random colour, all drawn from the vision
+    stream :data:`POLICY_STREAM` of ``cfg.seed``. The label is the data set's: the gripper's 3 points at
+    that step and the grasping posture's 3 points on the true object [m]. So the images show what the
+    policy sees while it acts: its own arm over, beside and around the object, the fingers in front of it.
+    """
+
+    out.mkdir(parents=True, exist_ok=True)
+    rng = stream(cfg.seed, "vision", POLICY_STREAM)
+    steps = np.array(POLICY_STEPS)
+    shards = []
+    names = expand_objects(objects)
+    bar = tqdm(total=len(names), desc="policy rollouts", unit="object") if progress else None
+    for i, name in enumerate(names):
+        world = World(with_object(cfg, name), num_worlds=per_object)
+        world.set_object_colours(random_colours(per_object, colour_share, rng))
+        placements = random_conditions(per_object, spread, rng)
+        s = sample(world, policy, placements, np.zeros(per_object, dtype=int), rng, noisy=False, render=True)
+        targets = world.target_points.reshape(per_object, 1, 9)
+        gripper = s.x[:, steps][..., EEF] + targets  # the state's eef terms are gripper minus target points
+        labels = np.concatenate([gripper, np.broadcast_to(targets, gripper.shape)], axis=-1).reshape(-1, 18)
+        path = out / f"{i:03d}_{Path(name).stem}_00000.npz"
+        np.savez_compressed(
+            path,
+            images=s.obs_image[:, steps].reshape(-1, *s.obs_image.shape[2:]),
+            labels=labels.astype(np.float32),
+            step=np.tile(steps, per_object),
+        )
+        shards.append(path)
+        if bar:
+            bar.update(1)
+    if bar:
+        bar.close()
+    images = per_object * len(steps) * len(shards)
+    (out / "complete.json").write_text(json.dumps({"images": images, "shards": [p.name for p in shards]}))
     return shards
 
 
@@ -379,36 +433,59 @@ def check_objects(
     net, cfg: WorldConfig, objects: list[str], images: int, out: Path, progress: bool = True
 ) -> list[dict]:
     """The net's error on freshly rendered images of each of ``objects`` in its own colour (parts it may
-    never have seen), one row per object: mean gripper and object point errors (over the points in the
-    image when ``vision.mask_unseen``) and the object's grasp centre error in the table plane [cm]."""
+    never have seen): :func:`shard_errors` of ``images`` data set images per object."""
 
     ccfg = dataclasses.replace(cfg, vision=dataclasses.replace(cfg.vision, objects=objects))
     # Another stream than the training set's: other placements and arm configurations.
     n = images * len(expand_objects(objects))
     shards = generate_dataset(ccfg, n, out, seed=cfg.seed, progress=progress, key=CHECK_STREAM)
+    return shard_errors(net, cfg, shards)
+
+
+#: The phases of a rollout :func:`shard_errors` reports apart: (name, first step, step past the last).
+PHASES = (("start, t < 30", 0, 30), ("reach, 30 <= t < 70", 30, 70), ("at the grasp, t >= 70", 70, 10**9))
+
+
+def shard_errors(net, cfg: WorldConfig, shards: list[Path]) -> list[dict]:
+    """One row per object of the shards (they come in object order, named ``<object index>_<name>_<first
+    image>``), then one over all of them, then, for shards that carry ``step`` (:func:`policy_images`), one
+    per :data:`PHASES`: mean gripper and object point errors (over the points in the image when
+    ``vision.mask_unseen``), the object points' error taking the finger points in either order, and the
+    grasp centre's error in the table plane, mean and 90th percentile [cm]."""
+
     # One read of the stage for every object's images: they share the camera.
     camera = load_task(cfg.scene).camera if cfg.vision.mask_unseen else None
-    rows = []
     net.eval()
-    # The shards come in object order, named <object index>_<name>_<first image>.
-    for _, group in itertools.groupby(shards, key=lambda path: path.stem.split("_", 1)[0]):
-        group = list(group)
-        pred, label = [], []
-        for path in group:
-            with np.load(path) as z, torch.no_grad():
-                pred.append(net.predict(images_to_tensor(z["images"])).numpy().reshape(-1, 6, 3))
-                label.append(z["labels"].reshape(-1, 6, 3))
-        pred, label = np.concatenate(pred), np.concatenate(label)
-        seen = label_points_in_view(cfg, label.reshape(-1, 18), camera) if camera else np.ones(label.shape[:2], bool)
-        err, err_swap, seen_swap, centre = point_errors(pred, label, seen)
+    pred, label, objects, steps = [], [], [], []
+    for path in shards:
+        with np.load(path) as z, torch.no_grad():
+            pred.append(net.predict(images_to_tensor(z["images"])).numpy().reshape(-1, 6, 3))
+            label.append(z["labels"].reshape(-1, 6, 3))
+            steps.append(z["step"] if "step" in z else np.full(len(z["labels"]), -1))
+        objects += [shard_object(path.name)] * len(label[-1])
+    pred, label, objects, steps = np.concatenate(pred), np.concatenate(label), np.array(objects), np.concatenate(steps)
+    seen = label_points_in_view(cfg, label.reshape(-1, 18), camera) if camera else np.ones(label.shape[:2], bool)
+    err, err_swap, seen_swap, centre = point_errors(pred, label, seen)
+    groups = [(o, objects == o) for o in dict.fromkeys(objects)] + [("all", np.ones(len(err), bool))]
+    if (steps >= 0).all():
+        groups += [(name, (steps >= lo) & (steps < hi)) for name, lo, hi in PHASES]
+
+    def mean(values: np.ndarray) -> float:  # NaN, without a warning, where a group has no point in view
+        return float(100 * values.mean()) if values.size else float("nan")
+
+    rows = []
+    for name, m in groups:
+        if not m.any():
+            continue
         rows.append(
             {
-                "object": shard_object(group[0].name),
-                "images": len(err),
-                "gripper_error_cm": float(100 * err[:, :3][seen[:, :3]].mean()),
-                "object_error_cm": float(100 * err[:, 3:][seen[:, 3:]].mean()),
-                "object_error_swap_cm": float(100 * err_swap[:, 3:][seen_swap[:, 3:]].mean()),
-                "object_centre_xy_cm": float(100 * centre.mean()),
+                "object": name,
+                "images": int(m.sum()),
+                "gripper_error_cm": mean(err[m][:, :3][seen[m][:, :3]]),
+                "object_error_cm": mean(err[m][:, 3:][seen[m][:, 3:]]),
+                "object_error_swap_cm": mean(err_swap[m][:, 3:][seen_swap[m][:, 3:]]),
+                "object_centre_xy_cm": mean(centre[m]),
+                "object_centre_xy_p90_cm": float(100 * np.percentile(centre[m], 90)),
             }
         )
     return rows
