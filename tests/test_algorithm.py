@@ -261,7 +261,8 @@ def test_a_failed_c_step_takes_the_step_of_size_zero_its_kl_reference(monkeypatc
     failing = active[1]
     N = 2
     samples = Samples(np.zeros((N, Tc, 32)), np.zeros((N, Tc, 7)), grasp_success=np.zeros(N, bool))
-    trials = type("Trials", (), {"samples": samples})()
+    outcome = type("Outcome", (), {"reach_xy": np.full(N, 0.01)})()
+    trials = type("Trials", (), {"samples": samples, "outcome": outcome})()
     infos = {m: (None, np.zeros(N), 0.0) for m in active}
     result = JobResult(trials, infos, {m: {} for m in active}, 0.0)
     monkeypatch.setattr(algo, "run_jobs", lambda itr: {"cylinder": result})

@@ -184,6 +184,11 @@ def test_mdgps_smoke_resume_and_policy(tmp_path):
     args = tiny_mdgps(tmp_path / "vision") + ["--algorithm.random_colours", "1"]
     full, split = _resume_equals_uninterrupted(tmp_path, args, keys)
     assert [r[-1] for r in _rows(full, keys)] == ["False", "True"]  # frozen conv, then full training
+    # Per iteration: where the samples closed, and the S-step's gap to the controllers before and after it.
+    for before, after, offset in (
+        map(float, r) for r in _rows(full, ("distill_before_nm", "distill_after_nm", "grasp_offset_cm"))
+    ):
+        assert 0 < after < before and 0 < offset < 100, (before, after, offset)
     for name in (
         "metrics.csv",
         "metrics.png",

@@ -72,6 +72,9 @@ class IterationStats:
     t_workers: float = 0.0
     """Wall time of the iteration's jobs [s] (:mod:`wgps.workers`); t_sample, t_grasp and t_dynamics add
     up the jobs' own times, over every worker."""
+    grasp_offset_cm: float = float("nan")
+    """Mean horizontal distance of the samples' grasp centre from the true object's planned grasp at the
+    episode's end [cm] (the trials' ``reach_xy``): where the acting controller or policy closes."""
 
 
 @dataclass(frozen=True)
@@ -370,6 +373,7 @@ class Algorithm:
                         file=sys.stderr,
                     )
         extra = self.after_cstep(itr, samples)
+        reach = np.concatenate([r.trials.outcome.reach_xy for r in results.values()])
         return self.Stats(
             iteration=itr,
             mean_cost=float(np.mean(np.concatenate(costs))),
@@ -383,6 +387,7 @@ class Algorithm:
             **self._timings,
             t_total=time.perf_counter() - t_start,
             samples_used=self.samples_used,
+            grasp_offset_cm=float(100 * reach.mean()),
         )
 
     # -- evaluation ----------------------------------------------------------------------------------

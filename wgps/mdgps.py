@@ -45,6 +45,11 @@ class MDGPSStats(IterationStats):
     sstep_reverted: int = 0
     t_policy_fit: float = 0.0
     t_sstep: float = 0.0
+    distill_before_nm: float = float("nan")
+    """RMS difference [N m] of the policy's mean torques from the new controllers' on the iteration's samples
+    before its S-step: what the S-step has to close, on samples it was never fitted to."""
+    distill_after_nm: float = float("nan")
+    """The same after the S-step (on the samples it was fitted to)."""
 
 
 class MDGPSAlgorithm(Algorithm):
@@ -112,11 +117,8 @@ class MDGPSAlgorithm(Algorithm):
     def _sstep(self, samples: Samples, train_conv: bool) -> list[float]:
         """Train the policy on the samples' states towards the current controllers' mean actions."""
         N, T = samples.N, samples.T
-        ctrls = [self.states[m].controller for m in samples.condition]
-        K = np.stack([c.K for c in ctrls])  # [N, T, dU, dX]
-        k = np.stack([c.k for c in ctrls])
-        prc = np.stack([c.inv_pol_covar for c in ctrls])  # [N, T, dU, dU]
-        u_target = np.einsum("ntij,ntj->nti", K, samples.x) + k  # the controllers act on the true state
+        prc = np.stack([self.states[m].controller.inv_pol_covar for m in samples.condition])  # [N, T, dU, dU]
+        u_target = self._controller_actions(samples)  # the controllers act on the true state
         flat = lambda a: a.reshape(N * T, *a.shape[2:])  # noqa: E731
         before = self.policy.state_dict()
         losses = self.policy.fit(
@@ -160,12 +162,32 @@ class MDGPSAlgorithm(Algorithm):
                 )
         return fits
 
+    def _controller_actions(self, samples: Samples) -> np.ndarray:
+        """[N, T, dU] the current controllers' mean actions on the samples' true states."""
+        ctrls = [self.states[m].controller for m in samples.condition]
+        K = np.stack([c.K for c in ctrls])  # [N, T, dU, dX]
+        k = np.stack([c.k for c in ctrls])
+        return np.einsum("ntij,ntj->nti", K, samples.x) + k
+
+    def _distillation_rms(self, samples: Samples) -> float:
+        """RMS [N m] of the policy's mean torques (on what it observes) minus the controllers' on the samples."""
+        N, T = samples.N, samples.T
+        u_pol = self.policy.mean_actions(
+            samples.obs_image.reshape(N * T, *samples.obs_image.shape[2:]),
+            samples.observed().reshape(N * T, -1),
+            self._features(samples),
+        )
+        return float(np.sqrt(np.mean((u_pol - self._controller_actions(samples).reshape(N * T, -1)) ** 2)))
+
     def after_cstep(self, itr: int, samples: Samples) -> dict:
         train_conv = self._train_conv(itr)
+        before = self._distillation_rms(samples)
         with self.timed("t_sstep"):
             self._losses += self._sstep(samples, train_conv)
         tail = self._losses[-max(1, len(self._losses) // 10) :]
         return {
+            "distill_before_nm": before,
+            "distill_after_nm": self._distillation_rms(samples),
             "sampled_from": "policy" if self._on_policy(itr) else "controllers",
             "sstep_loss": float(np.mean(tail)),
             "conv_trained": bool(train_conv),
