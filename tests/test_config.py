@@ -190,7 +190,6 @@ RETIRED_OTHER = {
     "policy.feature_dropout": "0.25",
     "policy.average_iterations": "2",
     "policy.replay_iterations": "4",
-    "vision.random_colours": "1.0",
 }
 
 
@@ -288,12 +287,12 @@ def test_a_snapshot_with_a_retired_key_at_another_value_is_one_line(key):
 def test_a_snapshot_with_several_retired_options_names_them_all_in_one_line():
     old = to_dict(WorldConfig())
     old["policy"]["vision_points"] = True
-    old["vision"]["random_colours"] = 1.0
+    old["policy"]["feature_dropout"] = 0.25
     with pytest.raises(ConfigError) as exc:
         from_snapshot(WorldConfig, old)
     line = str(exc.value)
     assert "\n" not in line and line.startswith("the config snapshot was trained with removed options")
-    assert "policy.vision_points = true (" in line and "vision.random_colours = 1.0 (" in line
+    assert "policy.vision_points = true (" in line and "policy.feature_dropout = 0.25 (" in line
 
 
 def test_snapshot_without_a_newer_key_keeps_the_behaviour_it_was_made_with():

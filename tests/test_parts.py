@@ -22,7 +22,7 @@ from wgps.scene import parts, parts_gen
 from wgps.scene.objects import resolve_object
 from wgps.scene.stage import load_task
 
-SETS = {f"parts-{s}": PROJECT_ROOT / "scenes" / "parts" / s for s in ("dev", "test", "primitives", "vision")}
+SETS = {f"parts-{s}": PROJECT_ROOT / "scenes" / "parts" / s for s in ("dev", "test", "primitives", "vision", "shapes")}
 
 
 def manifest_entries() -> list[tuple[str, dict]]:
@@ -47,16 +47,20 @@ def usd_mesh(path: Path) -> tuple[trimesh.Trimesh, float]:
 
 
 def test_sets_are_listed_and_complete():
-    assert parts.part_sets() == ["parts-dev", "parts-primitives", "parts-test", "parts-vision"]
+    assert parts.part_sets() == ["parts-dev", "parts-primitives", "parts-shapes", "parts-test", "parts-vision"]
     paths = parts.part_set("parts-test")
     assert len(paths) == 2 * len(parts.FAMILIES)
     assert all(p.suffix == ".usda" and p.is_file() and p.with_suffix(".stl").is_file() for p in paths)
     assert {parts.part_info(p)["family"] for p in paths} == set(parts.FAMILIES)
     dev = {p.stem for p in parts.part_set("parts-dev")}
     assert not dev & {p.stem for p in paths}, "the two sets must not share file names"
+    shapes = parts.part_set("parts-shapes")
+    assert {parts.part_info(p)["family"] for p in shapes} == set(parts.FAMILIES)
+    sizes = {tuple(parts.part_info(p)["size"]) for p in [*paths, *parts.part_set("parts-dev")]}
+    assert not sizes & {tuple(parts.part_info(p)["size"]) for p in shapes}, "vision's shapes must be other parts"
     expanded = parts.expand_objects(["cylinder", "parts-test", "a/b.stl"])
     assert expanded[0] == "cylinder" and expanded[-1] == "a/b.stl" and len(expanded) == len(paths) + 2
-    known = "parts-dev, parts-primitives, parts-test, parts-vision"
+    known = "parts-dev, parts-primitives, parts-shapes, parts-test, parts-vision"
     with pytest.raises(parts.PartError, match=f"unknown part set 'parts-nope'.*{known}"):
         parts.part_set("parts-nope")
     boxes = parts.part_set("parts-primitives:box")

@@ -161,6 +161,21 @@ def test_rendered_dataset(tmp_path, one_torch_thread):
 
 
 @pytest.mark.slow
+def test_random_colours_change_the_data_sets_colours_and_nothing_else(tmp_path, one_torch_thread):
+    """vision.random_colours draws the colours from a stream of their own: the same placements and arm poses
+    (the labels) as the own-colour set, other pixels, and a data set folder of its own."""
+    own = load_config(WorldConfig, overrides=["vision.objects=cube"])
+    recoloured = load_config(WorldConfig, overrides=["vision.objects=cube", "vision.random_colours=1"])
+    generate_dataset(own, 4, tmp_path / "own", batch=4, progress=False)
+    generate_dataset(recoloured, 4, tmp_path / "colour", batch=4, progress=False)
+    (a, la), (b, lb) = load_dataset(tmp_path / "own"), load_dataset(tmp_path / "colour")
+    assert np.array_equal(la, lb)
+    assert all(not np.array_equal(x, y) for x, y in zip(a, b))
+    assert dataset_dir(own) != dataset_dir(recoloured)
+    assert dataset_dir(own) == dataset_dir(load_config(WorldConfig, overrides=["vision.objects=cube"]))
+
+
+@pytest.mark.slow
 def test_policy_images_are_the_rollouts_with_their_true_labels(tmp_path, one_torch_thread):
     """--check-policy: a policy's own images, labelled like the data set (its gripper points at each kept step
     and the posture's points on the true object), measured per object and per phase of the rollout."""

@@ -1,14 +1,15 @@
-"""Generate the procedural part sets in scenes/parts/ (dev, test, primitives, vision).
+"""Generate the procedural part sets in scenes/parts/ (dev, test, primitives, vision, shapes).
 
-    wgps parts [--set dev|test|primitives|vision] [--count N] [--seed S] [--out scenes/parts]
+    wgps parts [--set dev|test|primitives|vision|shapes] [--count N] [--seed S] [--out scenes/parts]
 
 Writes ``OUT/<set>/<set>_<family>_<k>.stl`` and ``.usda`` for k < N of every family of the set
 (dev: nut, washer, flange, bolt, gear, bracket, blob, N = 7; test: the same, N = 2; primitives: cylinder, box,
-sphere of varied size, N = 4; vision: the same families, N = 16) and ``OUT/<set>/manifest.json`` (name,
-family, variant, size [m], mass [kg], density [kg/m^3], volume, seed, parameters). Without ``--set``
-every set is written, each from its own seed (dev 1, test 2, primitives 3, vision 4); ``--seed`` needs
-``--set``. The families, their parameter ranges and how the mass is kept in 20-300 g are described in
-:mod:`wgps.scene.parts`. The output is deterministic: re-running leaves the files byte-identical.
+sphere of varied size, N = 4; vision: the same families, N = 16; shapes: the dev families, N = 10) and
+``OUT/<set>/manifest.json`` (name, family, variant, size [m], mass [kg], density [kg/m^3], volume, seed,
+parameters). Without ``--set`` every set is written, each from its own seed (dev 1, test 2, primitives 3,
+vision 4, shapes 5); ``--seed`` needs ``--set``. The families, their parameter ranges and how the mass is
+kept in 20-300 g are described in :mod:`wgps.scene.parts`. The output is deterministic: re-running leaves
+the files byte-identical.
 Select a set by name elsewhere: ``wgps demo --objects parts-test``.
 """
 
@@ -25,7 +26,9 @@ USES_WARP = False
 def add_arguments(p) -> None:
     p.add_argument("--set", choices=sorted(SET_SEEDS), help="write only this set (default: all)")
     p.add_argument(
-        "--count", type=int, help="parts per family (default: 7 per family in dev, 2 in test, 4 per primitive)"
+        "--count",
+        type=int,
+        help="parts per family (default: 7 in dev, 2 in test, 4 per primitive, 16 in vision, 10 in shapes)",
     )
     # --seed: the set's seed (default: its own, dev 1, test 2, ...); needs --set. --out: the sets' parent folder.
 

@@ -97,10 +97,4 @@ RETIRED_KEYS: dict[str, Retired] = {
         "results/new_schedule/replay/",
         1,
     ),
-    "vision.random_colours": Retired(
-        "2026-12-24",
-        "pre-training the vision net on objects in random colours made the policies on it worse",
-        "results/random_colours/vision_colours/ and results/vision_points/random_colour_net/",
-        0.0,
-    ),
 }

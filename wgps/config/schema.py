@@ -323,6 +323,10 @@ class VisionConfig:
     objects: list[str] = field(default_factory=lambda: ["cylinder", "cube", "sphere", "parts-primitives"])
     """Objects of the dataset, the images split evenly (catalogue names, mesh paths, part sets; other sets:
     results/vision_shapes)."""
+    random_colours: Annotated[float, Range(ge=0, le=1)] = 0.0
+    """Share of the images whose object is in a random colour (as algorithm.random_colours draws them), from a
+    stream of its own: the placements and arm poses stay those of the same set in own colours. 0: every
+    object in its own colour."""
     epochs: Annotated[int, Range(ge=1)] = 40
     """Training epochs (other counts: results/vision_mask)."""
     batch_size: Annotated[int, Range(ge=1)] = 32

@@ -53,6 +53,8 @@ REACH_NOISE = 0.25
 #: The vision streams (:func:`wgps.seeds.stream` keys): the pre-training data set, its held-out split,
 #: the images of :func:`check_objects`, and the rollouts of :func:`policy_images`.
 DATASET_STREAM, SPLIT_STREAM, CHECK_STREAM, POLICY_STREAM = 0, 1, 2, 3
+#: The sub-stream (of a data set's stream) that draws its objects' colours (``vision.random_colours``).
+COLOUR_SUBSTREAM = 1
 #: Time steps of a policy's rollout whose images :func:`policy_images` keeps: every 6th, and the last.
 POLICY_STEPS = (*range(0, 100, 6), 99)
 #: Half-range [m] of the random object placements.
@@ -72,10 +74,14 @@ def generate_dataset(
     key: int = DATASET_STREAM,
 ) -> list[Path]:
     """Render ``n_images`` labelled images of ``cfg.vision.objects`` into .npz shards (one per object and
-    batch), drawn from the vision stream ``key`` of ``seed`` (:mod:`wgps.seeds`); returns the shards."""
+    batch), drawn from the vision stream ``key`` of ``seed`` (:mod:`wgps.seeds`), a ``vision.random_colours``
+    share with the object in a random colour (from its sub-stream :data:`COLOUR_SUBSTREAM`); returns the
+    shards."""
 
     out.mkdir(parents=True, exist_ok=True)
     rng = stream(seed, "vision", key)
+    share = cfg.vision.random_colours
+    colour_rng = stream(seed, "vision", key, COLOUR_SUBSTREAM)
     objects = expand_objects(cfg.vision.objects)
     per_object = [n_images // len(objects) + (i < n_images % len(objects)) for i in range(len(objects))]
     shards = []
@@ -93,6 +99,8 @@ def generate_dataset(
         while done < count:
             n = min(W, count - done)
             world.reset(random_conditions(W, PLACE_SPREAD, rng))
+            if share > 0:
+                world.set_object_colours(random_colours(W, share, colour_rng))
             spread = rng.uniform(-1.0, 1.0, (W, 7)) * ARM_SPREAD
             q = world.initial_q + spread
             reach = rng.uniform(0.0, 1.0, W) < REACH_FRACTION
@@ -374,6 +382,8 @@ def dataset_dir(cfg: WorldConfig) -> Path:
     }
     scene["sim"].pop("graph_capture")  # how the substeps are launched changes no number
     dataset = (v.images, scene, ARM_SPREAD.tolist(), PLACE_SPREAD, v.objects, REACH_FRACTION, REACH_NOISE)
+    if v.random_colours > 0:  # the own-colour data sets keep their names
+        dataset += (("random_colours", v.random_colours),)
     return root / f"dataset_{_key(*dataset)}"
 
 
@@ -435,7 +445,7 @@ def check_objects(
     """The net's error on freshly rendered images of each of ``objects`` in its own colour (parts it may
     never have seen): :func:`shard_errors` of ``images`` data set images per object."""
 
-    ccfg = dataclasses.replace(cfg, vision=dataclasses.replace(cfg.vision, objects=objects))
+    ccfg = dataclasses.replace(cfg, vision=dataclasses.replace(cfg.vision, objects=objects, random_colours=0.0))
     # Another stream than the training set's: other placements and arm configurations.
     n = images * len(expand_objects(objects))
     shards = generate_dataset(ccfg, n, out, seed=cfg.seed, progress=progress, key=CHECK_STREAM)

@@ -18,6 +18,9 @@ family: cylinders, boxes and faceted balls) is what policies train on. The ``vis
 for vision pre-training data sets that show more shapes and colours than the policies train on
 (``vision.objects``). Measured once (results/vision_shapes): a net pre-trained with them placed unseen
 parts' grasp centres nearer, and the all-primitives policy on it grasped worse, so no config uses them.
+The ``shapes`` set (``parts-shapes``, seed 5, 10 per family) holds parts of the dev and test families, other
+draws than either: vision pre-training images only, so the net learns where the planner grasps shapes
+other than the primitives (results/vision_precision); no policy trains or is judged on them.
 """
 
 from __future__ import annotations
@@ -38,10 +41,16 @@ FAMILIES = ("nut", "washer", "flange", "bolt", "gear", "bracket", "blob")
 PRIMITIVE_FAMILIES = ("cylinder", "box", "sphere")
 ALL_FAMILIES = FAMILIES + PRIMITIVE_FAMILIES
 #: Default seeds of the checked-in sets.
-SET_SEEDS = {"dev": 1, "test": 2, "primitives": 3, "vision": 4}
+SET_SEEDS = {"dev": 1, "test": 2, "primitives": 3, "vision": 4, "shapes": 5}
 #: The families of each set, and its default count per family.
-SET_FAMILIES = {"dev": FAMILIES, "test": FAMILIES, "primitives": PRIMITIVE_FAMILIES, "vision": PRIMITIVE_FAMILIES}
-SET_COUNTS = {"dev": 7, "test": 2, "primitives": 4, "vision": 16}
+SET_FAMILIES = {
+    "dev": FAMILIES,
+    "test": FAMILIES,
+    "primitives": PRIMITIVE_FAMILIES,
+    "vision": PRIMITIVE_FAMILIES,
+    "shapes": FAMILIES,
+}
+SET_COUNTS = {"dev": 7, "test": 2, "primitives": 4, "vision": 16, "shapes": 10}
 
 
 class PartError(WgpsError):
