@@ -86,6 +86,20 @@ def test_paired_trials_tool_pairs_trials_and_tests_the_discordant_ones(tmp_path)
     assert r.returncode != 0 and "even number" in r.stderr and "Traceback" not in r.stderr
 
 
+def test_robust_objects_match_the_objects_by_file(monkeypatch):
+    """A part of a set given by its path matches the set's entry for it (however it is spelt); another is one line."""
+    from wgps.errors import WgpsError
+    from wgps.evaluate.options import among_objects, object_list
+
+    objects = object_list("cylinder,parts-dev")
+    nut = next(o for o in objects if o.endswith("dev_nut_0.usda"))
+    monkeypatch.chdir(PROJECT_ROOT / "scenes")
+    assert among_objects("cylinder,parts/dev/dev_nut_0.usda", objects) == ["cylinder", nut]
+    assert among_objects(nut, objects) == [nut]
+    with pytest.raises(WgpsError, match=r"^--robust-objects 'nut', 'parts/test/test_nut_0.usda': not among --objects$"):
+        among_objects("nut,parts/test/test_nut_0.usda", objects)
+
+
 def test_pose_errors_have_the_offset_and_no_leaning_direction():
     from wgps.evaluate.options import pose_errors
 

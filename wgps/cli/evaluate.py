@@ -63,7 +63,7 @@ from wgps.cores import learner_threads
 from wgps.errors import WgpsError
 from wgps.evaluate.baselines import PLANNER, BlankedImage, GivenPoseImage, OpenLoopPlanner
 from wgps.evaluate.cache import BLANKED, GIVEN_POSE, RECOLOURED, CellCache, ObjectTrials, file_digest
-from wgps.evaluate.options import object_list, output_stem, policy_labels, pose_errors
+from wgps.evaluate.options import among_objects, object_list, output_stem, policy_labels, pose_errors
 from wgps.evaluate.reports import write_diagnostics, write_robustness, write_success_table
 from wgps.evaluate.splits import SPLITS
 from wgps.files import writable_folder
@@ -176,10 +176,7 @@ def run(args) -> int:
     split.check(objects)
     offsets = _offsets(args.pose_error) if args.pose_error else []
     controls = _controls(args.controls)
-    robust_objects = object_list(args.robust_objects) if args.robust_objects else objects[:1]
-    stray = [o for o in robust_objects if o not in objects]
-    if stray:
-        raise WgpsError(f"--robust-objects {', '.join(map(repr, stray))}: not among --objects")
+    robust_objects = among_objects(args.robust_objects, objects) if args.robust_objects else objects[:1]
     writable_folder(args.out, "--out")
     if args.record:
         writable_folder(args.record, "--record")

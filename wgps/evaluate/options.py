@@ -64,6 +64,21 @@ def object_list(text: str) -> list[str]:
     return objects
 
 
+def among_objects(text: str, objects: list[str]) -> list[str]:
+    """The ``--robust-objects`` list, each entry as ``objects`` spells it: a file path matches the entry of
+    ``objects`` naming the same file (``scenes/parts/dev/dev_nut_0.usda`` the part ``parts-dev`` expanded to).
+    An entry ``objects`` lacks is one line naming it."""
+
+    def same(a: str, b: str) -> bool:
+        return a == b or (bool(Path(a).suffix) and bool(Path(b).suffix) and Path(a).resolve() == Path(b).resolve())
+
+    wanted = object_list(text)
+    stray = [w for w in wanted if not any(same(w, o) for o in objects)]
+    if stray:
+        raise WgpsError(f"--robust-objects {', '.join(map(repr, stray))}: not among --objects")
+    return [next(o for o in objects if same(w, o)) for w in wanted]
+
+
 def policy_labels(runs: list[Path]) -> list[str]:
     """The table names of ``--policy`` runs, in order: a run folder's name, and a file's stem, except a run's
     own ``policy.pt``, which takes its folder's name (``seed0/policy.pt`` and ``seed1/policy.pt`` are two
