@@ -17,7 +17,7 @@ def test_part_set_expands_to_its_parts():
 
 
 def test_unknown_name_is_one_readable_error():
-    sets = "parts-dev, parts-primitives, parts-test"
+    sets = "parts-dev, parts-primitives, parts-shapes, parts-test"
     with pytest.raises(WgpsError, match=rf"unknown object 'bogus': .*cylinder.*{sets}.*\.stl"):
         object_list("cylinder,bogus")
     with pytest.raises(WgpsError, match="names no object"):
