@@ -113,11 +113,12 @@ def run(args) -> int:
     rows = None
     if args.check_policy is not None:
         # deferred: as above
+        from wgps.evaluate.splits import SPLITS
         from wgps.policy.policy import load_policy
         from wgps.policy.vision import policy_images, shard_errors
 
         policy, _ = load_policy(args.check_policy)
-        objects = (args.check or "cylinder,cube,sphere,parts-dev").split(",")
+        objects = (args.check or SPLITS["dev"].objects).split(",")
         with tempfile.TemporaryDirectory() as tmp:
             shards = policy_images(policy, cfg, objects, args.rollouts, Path(tmp), args.check_colours)
             rows = shard_errors(net, cfg, shards)

@@ -466,17 +466,20 @@ def shard_errors(net, cfg: WorldConfig, shards: list[Path]) -> list[dict]:
     # One read of the stage for every object's images: they share the camera.
     camera = load_task(cfg.scene).camera if cfg.vision.mask_unseen else None
     net.eval()
-    pred, label, objects, steps = [], [], [], []
+    pred, label, index, steps = [], [], [], []
+    names = {}  # object index -> its name (two objects may share a file stem)
     for path in shards:
         with np.load(path) as z, torch.no_grad():
             pred.append(net.predict(images_to_tensor(z["images"])).numpy().reshape(-1, 6, 3))
             label.append(z["labels"].reshape(-1, 6, 3))
             steps.append(z["step"] if "step" in z else np.full(len(z["labels"]), -1))
-        objects += [shard_object(path.name)] * len(label[-1])
-    pred, label, objects, steps = np.concatenate(pred), np.concatenate(label), np.array(objects), np.concatenate(steps)
+        i = path.stem.split("_", 1)[0]
+        names.setdefault(i, shard_object(path.name))
+        index += [i] * len(label[-1])
+    pred, label, index, steps = np.concatenate(pred), np.concatenate(label), np.array(index), np.concatenate(steps)
     seen = label_points_in_view(cfg, label.reshape(-1, 18), camera) if camera else np.ones(label.shape[:2], bool)
     err, err_swap, seen_swap, centre = point_errors(pred, label, seen)
-    groups = [(o, objects == o) for o in dict.fromkeys(objects)] + [("all", np.ones(len(err), bool))]
+    groups = [(name, index == i) for i, name in names.items()] + [("all", np.ones(len(err), bool))]
     if (steps >= 0).all():
         groups += [(name, (steps >= lo) & (steps < hi)) for name, lo, hi in PHASES]
 
