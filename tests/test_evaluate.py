@@ -16,6 +16,7 @@ from conftest import make_world
 
 from wgps.config import PROJECT_ROOT, WorldConfig, load_config
 from wgps.controller import Controller
+from wgps.errors import WgpsError
 from wgps.evaluate import cache as cells
 from wgps.evaluate.cache import BLANKED, GIVEN_POSE, CellCache, ObjectTrials
 from wgps.evaluate.reports import wilson
@@ -164,13 +165,27 @@ def test_cell_cache_round_trip(tmp_path):
     assert set(CellCache(path).cells) == {"k3"}
 
 
-@pytest.mark.parametrize("damage", ['{"k1": {"success": [tr', "", "\x00\xff garbage"])
-def test_damaged_cell_cache_is_treated_as_empty(tmp_path, damage):
+@pytest.mark.parametrize(
+    "damage, says",
+    [
+        ('{"k1": {"success": [tr', "is damaged"),
+        ("", "is damaged"),
+        ("\x00\xff garbage", "is damaged"),
+        ('["a", "list"]', "is not a wgps cell cache"),
+        ('{"k1": 3}', "is not a wgps cell cache"),
+    ],
+)
+def test_a_damaged_or_foreign_cell_cache_is_named_and_kept(tmp_path, damage, says):
+    """Never overwritten (its cells may be all that is left of a long evaluation): one line naming the
+    file and the way out, which works."""
     path = tmp_path / "cells.json"
     path.write_bytes(damage.encode("latin-1"))
-    cache = CellCache(path)
-    assert cache.cells == {} and cache.get("k1") is None
-    cache.put("k1", {}, [_trial(True)])  # and the next measurement repairs the file
+    with pytest.raises(WgpsError, match=says) as err:
+        CellCache(path)
+    assert str(path) in str(err.value) and "--fresh" in str(err.value) and "\n" not in str(err.value)
+    assert path.read_bytes() == damage.encode("latin-1")
+    cache = CellCache(path, fresh=True)  # the way out the message names
+    cache.put("k1", {}, [_trial(True)])
     assert CellCache(path).get("k1") == [_trial(True)]
 
 

@@ -313,6 +313,7 @@ class Algorithm:
                     progress=self.progress and itr is not None,
                     fit=fit,
                     initial_state_var=self.cfg.algorithm.initial_state_var,
+                    label=f"{'the final evaluation' if itr is None else f'iteration {itr}'}, {name}",
                 )
             )
         t0 = time.perf_counter()

@@ -11,6 +11,7 @@ from newton.viewer import ViewerUSD
 from pxr import Usd
 
 from wgps.errors import WgpsError
+from wgps.files import atomic_output
 from wgps.scene.parts import is_object_path
 
 
@@ -38,7 +39,10 @@ class Recorder:
             raise WgpsError(f"recording path must end in .usd, .usda or .usdc: {path}")
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
-        self.viewer = ViewerUSD(str(path), fps=int(round(1.0 / world.dt)), up_axis="Z", num_frames=max_frames)
+        # Written beside path and renamed over it on close: a kill or a full disk leaves no half a file.
+        self._output = contextlib.ExitStack()
+        tmp = self._output.enter_context(atomic_output(path))
+        self.viewer = ViewerUSD(str(tmp), fps=int(round(1.0 / world.dt)), up_axis="Z", num_frames=max_frames)
         self.viewer.set_model(world.model)
         if world.num_worlds > 1:
             self.viewer.set_visible_worlds(list(range(min(visible_worlds, world.num_worlds))))
@@ -56,6 +60,7 @@ class Recorder:
         # ViewerUSD announces the file on stdout; keep stdout clean for --json output.
         with contextlib.redirect_stdout(sys.stderr):
             self.viewer.close()
+        self._output.close()
 
 
 def record_rollout(world, path: str | Path, torques: np.ndarray, grasp: bool = False):

@@ -20,10 +20,10 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from wgps.config import WorldConfig, from_snapshot, to_dict
+from wgps.config import WorldConfig, from_snapshot, to_dict, with_object
 from wgps.cores import learner_threads
 from wgps.errors import WgpsError
-from wgps.files import atomic_write, code_version, fault_point, writable_folder
+from wgps.files import atomic_output, atomic_write, code_version, fault_point, writable_folder
 from wgps.policy.policy import save_policy
 from wgps.scene.parts import expand_objects
 
@@ -92,7 +92,8 @@ def plot_metrics(rows: list[dict], path: Path) -> None:
     for ax in axes.flat[len(panels) :]:
         ax.axis("off")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 
@@ -224,6 +225,19 @@ def make_algorithm(cfg: WorldConfig, progress: bool = True, pool=None):
     return algo, setup_seconds
 
 
+def check_training_task(cfg: WorldConfig) -> None:
+    """Every training object at every placement it can be given (:func:`wgps.scene.feasibility.check_task`):
+    the conditions, or with placements drawn afresh the ``placement_spread`` square at any yaw."""
+    from wgps.scene.feasibility import check_task  # deferred: pxr loads with the run
+
+    a = cfg.algorithm
+    random = a.placements == "random"
+    where = "algorithm.placement_spread" if random else "scene.conditions"
+    for name in expand_objects(a.objects) or [cfg.scene.object]:
+        ocfg = with_object(cfg, name) if name else cfg
+        check_task(ocfg, spread=a.placement_spread if random else None, what=f"{name or 'the stage object'} ({where})")
+
+
 def run_training(
     cfg: WorldConfig,
     out: Path,
@@ -242,7 +256,7 @@ def run_training(
     # deferred: as for the algorithm
     from wgps.workers import Pool
 
-    expand_objects(cfg.algorithm.objects)  # a wrong name fails before the run folder and the vision net
+    check_training_task(cfg)  # a wrong name or a task the arm cannot do fails before the folder and the net
     cfg_dict = to_dict(cfg)
     folder = RunFolder(out)
     checkpoint = folder.start(cfg_dict, resume)

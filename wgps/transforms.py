@@ -41,3 +41,15 @@ def matrix_from_quat(q: np.ndarray) -> np.ndarray:
 def to_wp_transform(m: np.ndarray) -> wp.transform:
     """[4, 4] homogeneous matrix -> Warp transform."""
     return wp.transform(wp.vec3(*m[:3, 3]), wp.quat(*quat_from_matrix(m[:3, :3])))
+
+
+def placed_pose(placement: np.ndarray, condition) -> np.ndarray:
+    """[4, 4] the pose of an object whose stage placement is ``placement`` [4, 4] at ``condition`` [dx [m],
+    dy [m], yaw [rad]]: moved by dx, dy and turned by yaw about the world's vertical."""
+    dx, dy, yaw = condition
+    rz = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
+    pose = np.array(placement, dtype=np.float64)
+    pose[:3, :3] = rz @ pose[:3, :3]
+    pose[0, 3] += dx
+    pose[1, 3] += dy
+    return pose

@@ -11,12 +11,18 @@ World of an object the first time it gets one of its jobs and keeps it.
 before Ray); otherwise on that many Ray actors, a job per actor at a time, on a local Ray it starts
 itself (``ray_address = ""``) or on the cluster at ``ray_address`` (``ray start --head`` on one machine,
 ``ray start --address HEAD:6379`` on the others, each with this project installed).
+
+A job is data, so a job whose actor dies (killed, out of memory, its machine gone) is run again: Ray
+restarts the actor (its Worlds are rebuilt on its next job) and retries the job on it once, with the
+same numbers. A job that fails twice ends the run with one line naming the job and the cause.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +34,7 @@ from wgps.controller import Controller
 from wgps.cost import GraspCost
 from wgps.dynamics import dynamics_class, make_dynamics
 from wgps.errors import WgpsError
+from wgps.files import fault_point
 from wgps.rollout import TrialResult, condition_info, run_trials
 from wgps.seeds import generator
 from wgps.world import World
@@ -62,6 +69,8 @@ class Job:
     initial_state_var: float = 0.0
     catch: bool = False
     """Return a :class:`~wgps.errors.WgpsError` as the result's ``error`` instead of raising it."""
+    label: str = ""
+    """What the job is, for messages ("iteration 3, cylinder"); empty: its object."""
 
 
 @dataclass
@@ -126,6 +135,7 @@ class Worker:
             return JobResult(None, {}, {}, 0.0, error=exc)
 
     def _run(self, job: Job) -> JobResult:
+        fault_point("job")
         world = self.world(job.name, len(job.placements))
         world.set_object_colours(job.colours)
         trials = run_trials(
@@ -150,6 +160,23 @@ class Worker:
             )
             states[m] = model.state_dict()
         return JobResult(trials, infos, states, time.perf_counter() - t0)
+
+
+def _death(exc: Exception) -> str:
+    """Why a Ray worker's job ended, in words, from the kind of Ray's error (its message runs to lines)."""
+    import ray  # deferred: as in Pool._start
+
+    e = ray.exceptions
+    for kind, words in (
+        (e.OutOfMemoryError, "out of memory"),
+        (e.NodeDiedError, "its machine left the cluster"),
+        (e.ActorUnavailableError, "its process stopped answering"),
+        (e.ActorDiedError, "its process died"),
+        (e.WorkerCrashedError, "its process crashed"),
+    ):
+        if isinstance(exc, kind):
+            return words
+    return type(exc).__name__
 
 
 class Pool:
@@ -178,6 +205,9 @@ class Pool:
         except ImportError:
             raise WgpsError("--workers > 1 and --ray-address need Ray: pip install 'ray>=2.60'") from None
         if not ray.is_initialized():
+            # ray.init sets its own SIGTERM handler (sys.exit); the command's (wgps.cli) is put back, so a
+            # stopped run ends with its one line and status, close() having run as for any exit.
+            on_term = signal.getsignal(signal.SIGTERM)
             try:
                 if self._address:
                     ray.init(address=self._address, logging_level="warning", log_to_driver=self._log_to_driver)
@@ -191,7 +221,11 @@ class Pool:
             except (ConnectionError, RuntimeError, ValueError) as exc:
                 where = f"the Ray cluster at {self._address}" if self._address else "a local Ray"
                 raise WgpsError(f"could not start or join {where}: {exc}") from None
-        actor = ray.remote(num_cpus=1)(Worker)
+            if callable(on_term) and threading.current_thread() is threading.main_thread():
+                signal.signal(signal.SIGTERM, on_term)
+        # A dead actor is restarted and its job retried once (module docstring); its World is rebuilt on
+        # the next job, and the job's numbers do not depend on the process that runs it.
+        actor = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=1)(Worker)
         # A core per actor: the policy's forward pass gives the same numbers on any thread count, and
         # two actors with the learner's threads each would contend for the same cores.
         self._actors = [actor.remote(self._cfg, torch_threads=1, stdout_to_stderr=True) for _ in range(self.workers)]
@@ -220,13 +254,27 @@ class Pool:
         for job, a in zip(jobs, self._assign(jobs)):
             job.progress = False  # bars from several processes would interleave
             refs.append(self._actors[a].run.remote(job))
-        try:
-            return ray.get(refs)
-        except ray.exceptions.RayTaskError as exc:
-            cause = getattr(exc, "cause", None)
-            if isinstance(cause, WgpsError):  # a user's mistake found on a worker: its one-line message
-                raise cause from None
-            raise
+        died = (
+            ray.exceptions.RayActorError,
+            ray.exceptions.WorkerCrashedError,
+            ray.exceptions.NodeDiedError,
+            ray.exceptions.OutOfMemoryError,
+        )
+        results = []
+        for job, ref in zip(jobs, refs):
+            try:
+                results.append(ray.get(ref))
+            except ray.exceptions.RayTaskError as exc:
+                cause = getattr(exc, "cause", None)
+                if isinstance(cause, WgpsError):  # a user's mistake found on a worker: its one-line message
+                    raise cause from None
+                raise
+            except died as exc:
+                raise WgpsError(
+                    f"the job of {job.label or job.name} failed twice on Ray workers (the last time: "
+                    f"{_death(exc)}; Ray's log above has more): the run stops here, what it saved is kept"
+                ) from None
+        return results
 
     def close(self) -> None:
         """Stop the actors and leave Ray (a local Ray this process started ends with it)."""

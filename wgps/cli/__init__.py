@@ -25,12 +25,13 @@ import difflib
 import importlib
 import importlib.util
 import os
+import signal
 import sys
 from pathlib import Path
 
 from wgps.config import split_cli_overrides
 from wgps.cores import default_workers
-from wgps.errors import WgpsError
+from wgps.errors import Terminated, WgpsError
 
 #: command -> module (in the order ``wgps --help`` lists them)
 COMMANDS = {
@@ -199,6 +200,7 @@ def main(argv: list[str] | None = None) -> int:
         hint = f"did you mean {close[0]!r}?" if close else f"commands: {', '.join(COMMANDS)}"
         print(f"wgps: unknown command {name!r} ({hint})", file=sys.stderr)
         return 2
+    install_stop_handlers()
     try:
         rest, overrides = split_cli_overrides(rest)
         parser = _parser(f"wgps {name}", importlib.import_module(COMMANDS[name]))
@@ -219,9 +221,31 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except Terminated as exc:
+        print(f"terminated ({signal.Signals(exc.signum).name})", file=sys.stderr)
+        # Every finally has run (the workers are stopped, files are whole); the interpreter's own teardown
+        # can abort while a library's threads (Ray's) are still finishing, so it is skipped.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(128 + exc.signum)
     except BrokenPipeError:  # the reader went away (`wgps inspect ... | head`): nothing of ours failed
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except OSError as exc:  # a path the system refused (not a folder, no permission, no space) that no check named
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"error: cannot use{where}: {exc.strerror or exc}; check the path and its permissions", file=sys.stderr)
+        return 2
+
+
+def _stop(signum, frame) -> None:
+    raise Terminated(signum)
+
+
+def install_stop_handlers() -> None:
+    """SIGTERM and SIGHUP raise :class:`~wgps.errors.Terminated` (in the main thread), so every ``finally``
+    runs: the Ray workers a run started are stopped with it (:meth:`wgps.workers.Pool.close`)."""
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _stop)
 
 
 def alias(command: str) -> None:

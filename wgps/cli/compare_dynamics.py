@@ -34,6 +34,7 @@ import numpy as np
 
 import wgps
 from wgps.config import WorldConfig, load_config
+from wgps.files import atomic_output, atomic_write, writable_folder
 
 SHARED = {"config": "configs/world.toml", "out": Path("runs/compare_dynamics"), "smoke": False}
 OVERRIDES = True
@@ -113,7 +114,8 @@ def plot(rows: list[dict], path: Path) -> None:
         ax.grid(True, alpha=0.3)
     axes[0].legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
 
 
@@ -128,6 +130,7 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     cfg = load_config(WorldConfig, args.config, args.overrides)
+    writable_folder(args.out, "--out")  # before the rollouts
     T = 12 if args.smoke else 30 if args.quick else cfg.sim.horizon
     n_max = 4 if args.smoke else min(args.samples, 8) if args.quick else args.samples
     n_test = 1 if args.smoke else min(args.test, 3) if args.quick else args.test
@@ -168,8 +171,7 @@ def run(args) -> int:
                 flush=True,
             )
 
-    args.out.mkdir(parents=True, exist_ok=True)
-    with open(args.out / "compare_dynamics.csv", "w", newline="") as f:
+    with atomic_output(args.out / "compare_dynamics.csv") as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
@@ -184,7 +186,7 @@ def run(args) -> int:
         f"{r['fit_seconds']:.2f} | {r['extra_simulated_steps']} |"
         for r in rows
     ]
-    (args.out / "compare_dynamics.md").write_text("\n".join(lines) + "\n")
+    atomic_write(args.out / "compare_dynamics.md", "\n".join(lines) + "\n")
     plot(rows, args.out / "compare_dynamics.png")
     if args.json:
         print(json.dumps({"T": T, "test_trajectories": n_test, "sampling_seconds": t_sample, "rows": rows}))

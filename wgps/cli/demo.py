@@ -29,7 +29,7 @@ from tqdm import tqdm
 from wgps.config import WorldConfig, load_config
 from wgps.errors import WgpsError
 from wgps.evaluate.options import object_label, output_stem
-from wgps.files import writable_folder
+from wgps.files import atomic_output, atomic_write, writable_folder
 from wgps.scene.parts import check_objects, split_objects
 
 SHARED = {"config": "configs/world.toml", "out": Path("runs/demo")}
@@ -96,7 +96,8 @@ def run(args) -> int:
         try:
             cfg = load_config(WorldConfig, args.config, [*args.overrides, f"scene.object={spec}"])
             world = World(cfg, num_worlds=len(base.scene.conditions))
-            Image.fromarray(world.render()[0]).save(args.out / f"view_{stem}.png")
+            with atomic_output(args.out / f"view_{stem}.png") as tmp:
+                Image.fromarray(world.render()[0]).save(tmp)
             if not args.no_record:
                 world.recorder = Recorder(world, args.out / f"grasp_{stem}.usdc")
             t0 = time.perf_counter()
@@ -121,12 +122,12 @@ def run(args) -> int:
         except WgpsError as exc:
             row["note"] = f"cannot run: {exc}"
         rows.append(row)
-    with open(args.out / "grasps.csv", "w", newline="") as f:
+    with atomic_output(args.out / "grasps.csv") as tmp, open(tmp, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=COLUMNS)
         writer.writeheader()
         writer.writerows(rows)
     table = markdown(rows)
-    (args.out / "grasps.md").write_text(table + "\n")
+    atomic_write(args.out / "grasps.md", table + "\n")
     print(table)
     print(f"\nwrote {args.out}/grasps.md, grasps.csv, view_*.png" + ("" if args.no_record else ", grasp_*.usdc"))
     return 0 if all(r["trials"] and r["success"] == r["trials"] for r in rows) else 1

@@ -66,7 +66,7 @@ from wgps.evaluate.cache import BLANKED, GIVEN_POSE, RECOLOURED, CellCache, Obje
 from wgps.evaluate.options import among_objects, object_list, output_stem, policy_labels, pose_errors
 from wgps.evaluate.reports import write_diagnostics, write_robustness, write_success_table
 from wgps.evaluate.splits import SPLITS
-from wgps.files import writable_folder
+from wgps.files import atomic_write, writable_folder
 from wgps.scene.parts import check_objects
 
 SHARED = {"seed": 0, "out": Path("runs/evaluate"), "workers": None, "ray_address": ""}
@@ -121,6 +121,10 @@ class _Cell:
     """[trials, 3] the colour (sRGB) the object is drawn in per trial, or None: its own."""
     per_trial: list[dict] | None = None
     failure: Exception | None = None
+
+    def description(self) -> str:
+        """The cell in words, for messages."""
+        return f"the cell {self.name!r} on {self.label} at {100 * (self.offset or 0):g} cm of pose error"
 
 
 def add_arguments(p) -> None:
@@ -197,6 +201,7 @@ def run(args) -> int:
     # deferred: as above
     from wgps.grasp.planner import GraspError
     from wgps.recording import recording_path
+    from wgps.scene.feasibility import check_task
     from wgps.scene.stage import load_task
     from wgps.world import random_colours, random_conditions
 
@@ -226,6 +231,7 @@ def run(args) -> int:
     cells = []
     for obj, label in labels.items():
         ocfg = with_object(base_cfg, obj)
+        check_task(ocfg, conditions, what=f"--objects {obj}")  # before any cell is measured
         trials = ObjectTrials(ocfg, conditions, cache, trial_settings)
         for name, pol, digest in variants:
             rec = recording_path(args.record, name, label) if args.record else None
@@ -257,7 +263,8 @@ def run(args) -> int:
     try:
         for i in range(0, len(todo), pool.workers):  # a batch per round: each cell is kept as soon as it is measured
             batch = todo[i : i + pool.workers]
-            for c, r in zip(batch, pool.run([c.trials.job(c.controller, c.error, c.rec, c.colours) for c in batch])):
+            jobs = [c.trials.job(c.controller, c.error, c.rec, c.colours, c.description()) for c in batch]
+            for c, r in zip(batch, pool.run(jobs)):
                 c.failure = r.error
                 if r.error is None:
                     c.per_trial = r.trials.per_trial()
@@ -329,7 +336,7 @@ def run(args) -> int:
         "robust_objects": robust_objects,
         "seconds": time.perf_counter() - t0,
     }
-    (args.out / "evaluation.json").write_text(json.dumps(meta, indent=1))
+    atomic_write(args.out / "evaluation.json", json.dumps(meta, indent=1))
     print(
         f"wrote {args.out}/success.md, .csv, .png"
         + (", robustness.*" if robust else "")

@@ -27,6 +27,7 @@ from PIL import Image
 
 from wgps.config import WorldConfig, load_config
 from wgps.errors import WgpsError
+from wgps.files import atomic_output
 from wgps.scene import stage as scene_stage
 from wgps.scene.validate import validate_stage
 
@@ -238,7 +239,8 @@ def run(args) -> int:
     else:
         print_summary(summary)
     if args.render:
-        Image.fromarray(world.render()[0]).save(args.render)
+        with atomic_output(args.render) as tmp:
+            Image.fromarray(world.render()[0]).save(tmp)
         print(f"wrote {args.render}", file=sys.stderr if args.json else sys.stdout)
     if args.record:
         # deferred: as above

@@ -16,6 +16,7 @@ Select a set by name elsewhere: ``wgps demo --objects parts-test``.
 from __future__ import annotations
 
 from wgps.errors import WgpsError
+from wgps.files import writable_folder
 from wgps.scene.parts import PARTS_DIR, SET_COUNTS, SET_SEEDS
 from wgps.scene.parts_gen import make_set, write_set
 
@@ -39,6 +40,7 @@ def run(args) -> int:
     if args.count is not None and not 1 <= args.count <= 999:
         raise WgpsError(f"--count must be 1-999, got {args.count}")
     sets = [args.set] if args.set else sorted(SET_SEEDS)
+    writable_folder(args.out, "--out")
     for name in sets:  # a PartError (a WgpsError) ends the command with its one line
         seed = SET_SEEDS[name] if args.seed is None else args.seed
         parts = make_set(name, seed, args.count or SET_COUNTS[name])

@@ -27,6 +27,7 @@ from tqdm import tqdm
 from wgps.config import with_object
 from wgps.errors import WgpsError
 from wgps.evaluate.options import object_list
+from wgps.files import atomic_output, atomic_write, writable_folder
 from wgps.scene.parts import check_objects
 
 SHARED = {"seed": 0, "out": Path("runs/reach_profile")}
@@ -64,6 +65,7 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
+    writable_folder(args.out, "--out")  # before the episodes
     # deferred: torch and the simulator load only when the command runs, not for --help
     import torch
 
@@ -97,9 +99,8 @@ def run(args) -> int:
     if fit:
         lines += ["", fit]
     text = "\n".join(lines) + "\n"
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "reach_profile.md").write_text(text)
-    with open(args.out / "reach_profile.csv", "w", newline="") as f:
+    atomic_write(args.out / "reach_profile.md", text)
+    with atomic_output(args.out / "reach_profile.csv") as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols)
         w.writeheader()
         w.writerows(rows)

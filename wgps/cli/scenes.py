@@ -32,6 +32,7 @@ The objects: every file follows one convention, so the scene loader can swap obj
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib.util
 import math
 import site
@@ -46,6 +47,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdPhysics, UsdShade, Vt
 
 from wgps.config import PROJECT_ROOT
 from wgps.errors import WgpsError
+from wgps.files import atomic_output, export_layer
 from wgps.scene.object_usd import define_mesh, finish_geom, new_object_stage
 from wgps.scene.parts_gen import rest
 
@@ -99,6 +101,12 @@ def add_material(stage, path: str, friction: float) -> UsdShade.Material:
 def make_stage(
     out: Path, object_name: str, eye=CAMERA_EYE, target=CAMERA_TARGET, vfov_deg: float = CAMERA_VFOV_DEG
 ) -> None:
+    """Write the task stage ``out`` (replacing it in one step): the object ``object_name`` of ``objects/``."""
+    with atomic_output(out) as tmp:  # beside out, so the stage's relative references resolve the same
+        _author_stage(tmp, object_name, eye, target, vfov_deg)
+
+
+def _author_stage(out: Path, object_name: str, eye, target, vfov_deg: float) -> None:
     out.unlink(missing_ok=True)
     stage = Usd.Stage.CreateNew(str(out))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
@@ -156,7 +164,8 @@ def make_stage(
     obj = UsdGeom.Xform.Define(stage, "/World/Object")
     obj.GetPrim().GetReferences().AddReference(f"./objects/{object_name}.usda")
     UsdGeom.XformCommonAPI(obj).SetTranslate(Gf.Vec3d(OBJECT_XY[0], OBJECT_XY[1], TABLE_TOP_Z))
-    stage.GetRootLayer().Save()
+    if not stage.GetRootLayer().Save():
+        raise OSError(errno.EIO, "USD could not save the layer", str(out))
 
 
 def _point(text: str) -> tuple[float, float, float]:
@@ -198,7 +207,7 @@ class SetupError(WgpsError):
 def save(stage: Usd.Stage, path: Path, triangles: int | None) -> None:
     """Export ``stage`` to ``path`` and print one summary line (triangles, bounding box)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    stage.GetRootLayer().Export(str(path))
+    export_layer(stage.GetRootLayer(), path)
     cache = UsdGeom.BBoxCache(Usd.TimeCode.Default(), [UsdGeom.Tokens.default_])
     box = cache.ComputeWorldBound(stage.GetDefaultPrim()).ComputeAlignedRange()
     lo, hi = np.array(box.GetMin()), np.array(box.GetMax())

@@ -41,6 +41,7 @@ from pathlib import Path
 from wgps.config import DynamicsConfig, resolve_path
 from wgps.dynamics import KINDS
 from wgps.errors import WgpsError
+from wgps.files import atomic_write
 
 SHARED = {"out": Path("results"), "workers": None, "ray_address": ""}
 USES_WARP = False
@@ -197,6 +198,6 @@ def run(args) -> int:
             "How these results compare with the study's, and why: [DISCUSSION.md](DISCUSSION.md).",
             "",
         ]
-    (args.out / "README.md").write_text("\n".join(lines))
+    atomic_write(args.out / "README.md", "\n".join(lines))
     print(f"wrote {args.out}/README.md ({seconds['total'] / 60:.0f} min)")
     return 0

@@ -35,6 +35,7 @@ import numpy as np
 from wgps.config import WorldConfig, load_config
 from wgps.cores import learner_threads
 from wgps.errors import WgpsError
+from wgps.files import writable_folder
 
 SHARED = {"config": "configs/world.toml", "seed": None, "out": None}
 OVERRIDES = True
@@ -78,6 +79,8 @@ def run(args) -> int:
     import torch
 
     overrides = list(args.overrides)
+    if args.out is not None:
+        writable_folder(args.out, "--out")
     for flag, key in (
         (args.images, "images"),
         (args.epochs, "epochs"),

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from wgps.config import WorldConfig, resolve_path, to_dict
+from wgps.errors import WgpsError
 from wgps.files import atomic_write, code_version
 from wgps.scene import objects
 
@@ -54,10 +55,7 @@ class CellCache:
         self.cells: dict[str, dict] = {}
         self.reused = self.measured = 0
         if path.is_file() and not fresh:
-            try:
-                self.cells = json.loads(path.read_text())
-            except (OSError, ValueError):
-                self.cells = {}  # a damaged cache only costs a re-measurement
+            self.cells = _read_cells(path)
 
     def get(self, key: str) -> list[dict] | None:
         """The cell's trials (see :meth:`TrialResult.per_trial`), or None if it was never measured."""
@@ -70,6 +68,22 @@ class CellCache:
         self.measured += 1
         self.cells[key] = {**description, "trials": trials}
         atomic_write(self.path, json.dumps(self.cells, indent=1))
+
+
+def _read_cells(path: Path) -> dict[str, dict]:
+    """The cells of the cache file ``path``; a :class:`WgpsError` with the way out where it is damaged or
+    is no cells file (it is never overwritten: its cells may be all that is left of a long evaluation)."""
+    way_out = "move it away (or pass --fresh to measure every cell again, replacing it)"
+    try:
+        cells = json.loads(path.read_text())
+    except ValueError:  # UnicodeDecodeError among them
+        raise WgpsError(f"the cell cache {path} is damaged (not JSON): {way_out}") from None
+    except OSError as exc:
+        raise WgpsError(f"cannot read the cell cache {path}: {exc.strerror}") from None
+    # A cell of an older version (no "trials") is measured again; anything but cells is another file.
+    if not isinstance(cells, dict) or not all(isinstance(c, dict) for c in cells.values()):
+        raise WgpsError(f"{path} is not a wgps cell cache (a JSON object of cells): {way_out}")
+    return cells
 
 
 def _digest(*parts) -> str:
@@ -193,7 +207,7 @@ class ObjectTrials:
         """The cell's trials (:meth:`TrialResult.per_trial`) if it was measured, else None."""
         return self.cache.get(key)
 
-    def job(self, controller, pose_error=None, recorder_path=None, colours=None):
+    def job(self, controller, pose_error=None, recorder_path=None, colours=None, label=""):
         """The :class:`~wgps.workers.Job` that measures a cell: the trials act noise-free, so its seed is unused."""
         # deferred: workers loads Warp and Newton; reports and the table commands read cells without them
         from wgps.workers import Job
@@ -210,6 +224,7 @@ class ObjectTrials:
             colours=colours,
             recording=recorder_path,
             catch=True,
+            label=label,
         )
 
     def store(self, key: str, name: str, offset: float | None, trials: list[dict]) -> None:

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from wgps.evaluate.cache import BLANKED, GIVEN_POSE, image_control
+from wgps.files import atomic_output, atomic_write
 
 
 def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -24,7 +25,7 @@ def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 def write_success_table(rows: list[dict], out: Path) -> str:
     """success.csv, success.md and success.png from rows {policy, object, successes, trials, note}."""
-    with open(out / "success.csv", "w", newline="") as f:
+    with atomic_output(out / "success.csv") as tmp, open(tmp, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["policy", "object", "successes", "trials", "success_rate", "ci95_low", "ci95_high", "note"])
         for r in rows:
@@ -59,7 +60,7 @@ def write_success_table(rows: list[dict], out: Path) -> str:
             parts.append(f"{grid[i, j]:.0%} [{lo:.0%}, {hi:.0%}] ({r['successes']}/{r['trials']})")
         lines.append(f"| {p} | " + " | ".join(parts) + " |")
     table = "\n".join(lines)
-    (out / "success.md").write_text("Grasp success (95% Wilson interval, successes/trials)\n\n" + table + "\n")
+    atomic_write(out / "success.md", "Grasp success (95% Wilson interval, successes/trials)\n\n" + table + "\n")
     _heatmap(grid, policies, objects, out / "success.png")
     return table
 
@@ -85,7 +86,8 @@ def _heatmap(grid: np.ndarray, policies: list[str], objects: list[str], path: Pa
             ax.text(j, i, "n/a" if np.isnan(v) else f"{v:.0%}", ha="center", va="center", color=colour)
     fig.colorbar(im, ax=ax, label="grasp success", fraction=0.04, pad=0.02)
     fig.tight_layout()
-    fig.savefig(path, dpi=110, bbox_inches="tight")
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -96,7 +98,7 @@ def write_robustness(rows: list[dict], out: Path) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # deferred: as above
 
-    with open(out / "robustness.csv", "w", newline="") as f:
+    with atomic_output(out / "robustness.csv") as tmp, open(tmp, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["object", "variant", "offset_m", "successes", "trials", "success_rate", "ci95_low", "ci95_high"])
         for r in rows:
@@ -147,11 +149,13 @@ def write_robustness(rows: list[dict], out: Path) -> str:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "robustness.png", dpi=110)
+    with atomic_output(out / "robustness.png") as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
     table = "\n".join(lines)
-    (out / "robustness.md").write_text(
-        "Grasp success against the error of the given object pose (successes/trials)\n\n" + table + "\n"
+    atomic_write(
+        out / "robustness.md",
+        "Grasp success against the error of the given object pose (successes/trials)\n\n" + table + "\n",
     )
     return table
 
@@ -176,7 +180,7 @@ def write_diagnostics(rows: list[dict], robust: list[dict], out: Path) -> str:
     cells = [(r["policy"], r["object"], None, r.get("per_trial") or []) for r in rows]
     cells += [(r["variant"], r["object"], r["offset_m"], r["per_trial"]) for r in robust]
     keys = ["success", "reason"] + [k for k, _ in DIAGNOSTICS] + ["pushed_cm", "slip_mm", "between_pads"]
-    with open(out / "trials.csv", "w", newline="") as f:
+    with atomic_output(out / "trials.csv") as tmp, open(tmp, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["variant", "object", "pose_error_m", "trial", *keys])
         for variant, obj, offset, trials in cells:
@@ -192,10 +196,11 @@ def write_diagnostics(rows: list[dict], robust: list[dict], out: Path) -> str:
         where = "" if offset is None else f"{100 * offset:.0f} cm"
         lines.append(f"| {variant} | {obj} | {where} | " + " | ".join(map(str, counts + means)) + " |")
     table = "\n".join(lines)
-    (out / "diagnostics.md").write_text(
+    atomic_write(
+        out / "diagnostics.md",
         "Why trials failed, per cell (counts of each outcome), and the mean final eef error, offset of the grasp\n"
         "centre from the true object's grasp at the episode's end (horizontal, its parts along the fingers'\n"
         "closing direction and square to it, and height), object lift, and the object's offset in the hand at\n"
-        "the end from where the requested grasping posture puts it. Every trial: trials.csv.\n\n" + table + "\n"
+        "the end from where the requested grasping posture puts it. Every trial: trials.csv.\n\n" + table + "\n",
     )
     return table

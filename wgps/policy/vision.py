@@ -35,7 +35,7 @@ from tqdm import tqdm
 from wgps.config import WorldConfig, resolve_path, to_dict, with_object
 from wgps.cost import EEF
 from wgps.errors import WgpsError
-from wgps.files import atomic_write
+from wgps.files import atomic_output, atomic_write
 from wgps.ik import solve_tool_ik
 from wgps.policy.networks import VisionNet, images_to_tensor
 from wgps.sampling import sample
@@ -116,14 +116,15 @@ def generate_dataset(
                 [world.points_at(world.hand_poses()).reshape(W, 9), world.target_points.reshape(W, 9)], axis=1
             )[:n]
             path = out / f"{i:03d}_{Path(name).stem}_{done:05d}.npz"
-            np.savez_compressed(path, images=images, labels=labels.astype(np.float32))
+            with atomic_output(path) as tmp:
+                np.savez_compressed(tmp, images=images, labels=labels.astype(np.float32))
             shards.append(path)
             done += n
             if bar:
                 bar.update(n)
     if bar:
         bar.close()
-    (out / "complete.json").write_text(json.dumps({"images": n_images, "shards": [p.name for p in shards]}))
+    atomic_write(out / "complete.json", json.dumps({"images": n_images, "shards": [p.name for p in shards]}))
     return shards
 
 
@@ -162,19 +163,20 @@ def policy_images(
         gripper = s.x[:, steps][..., EEF] + targets  # the state's eef terms are gripper minus target points
         labels = np.concatenate([gripper, np.broadcast_to(targets, gripper.shape)], axis=-1).reshape(-1, 18)
         path = out / f"{i:03d}_{Path(name).stem}_00000.npz"
-        np.savez_compressed(
-            path,
-            images=s.obs_image[:, steps].reshape(-1, *s.obs_image.shape[2:]),
-            labels=labels.astype(np.float32),
-            step=np.tile(steps, per_object),
-        )
+        with atomic_output(path) as tmp:
+            np.savez_compressed(
+                tmp,
+                images=s.obs_image[:, steps].reshape(-1, *s.obs_image.shape[2:]),
+                labels=labels.astype(np.float32),
+                step=np.tile(steps, per_object),
+            )
         shards.append(path)
         if bar:
             bar.update(1)
     if bar:
         bar.close()
     images = per_object * len(steps) * len(shards)
-    (out / "complete.json").write_text(json.dumps({"images": images, "shards": [p.name for p in shards]}))
+    atomic_write(out / "complete.json", json.dumps({"images": images, "shards": [p.name for p in shards]}))
     return shards
 
 
@@ -182,12 +184,17 @@ def load_dataset(out: Path) -> tuple[np.ndarray, np.ndarray]:
     manifest = out / "complete.json"
     if not manifest.is_file():
         raise WgpsError(f"no complete dataset in {out}")
-    names = json.loads(manifest.read_text())["shards"]
     images, labels = [], []
-    for name in names:
-        with np.load(out / name) as z:
-            images.append(z["images"])
-            labels.append(z["labels"])
+    name = manifest.name
+    try:
+        for name in json.loads(manifest.read_text())["shards"]:
+            with np.load(out / name) as z:
+                images.append(z["images"])
+                labels.append(z["labels"])
+    except Exception as exc:  # noqa: BLE001 -- a damaged file shows as any of numpy's, zipfile's or json's errors
+        raise WgpsError(
+            f"the vision data set {out} is damaged ({name}: {type(exc).__name__}): delete the folder to render it again"
+        ) from None
     return np.concatenate(images), np.concatenate(labels)
 
 
@@ -410,9 +417,15 @@ def pretrained_vision(cfg: WorldConfig, progress: bool = True):
         generate_dataset(cfg, v.images, data_dir, seed=cfg.seed, progress=progress)
         seconds["dataset"] = time.perf_counter() - t0
     if net_path.is_file():
-        saved = torch.load(net_path, map_location="cpu", weights_only=False)
         net = VisionNet(cfg.camera.height)
-        net.load_state_dict(saved["net"])
+        try:
+            saved = torch.load(net_path, map_location="cpu", weights_only=False)
+            net.load_state_dict(saved["net"])
+        except Exception as exc:  # noqa: BLE001 -- a damaged or foreign file shows as any of torch's errors
+            raise WgpsError(
+                f"the vision net {net_path} is damaged or of another version ({type(exc).__name__}): "
+                "delete it to train it again"
+            ) from None
         return net, saved["metrics"], seconds
     images, labels = load_dataset(data_dir)
     visible = label_points_in_view(cfg, labels) if v.mask_unseen else None
@@ -435,7 +448,7 @@ def pretrained_vision(cfg: WorldConfig, progress: bool = True):
     buf = io.BytesIO()
     torch.save({"net": net.state_dict(), "metrics": metrics}, buf)
     atomic_write(net_path, buf.getvalue())
-    (net_path.with_suffix(".json")).write_text(json.dumps(metrics, indent=1))
+    atomic_write(net_path.with_suffix(".json"), json.dumps(metrics, indent=1))
     return net, metrics, seconds
 
 

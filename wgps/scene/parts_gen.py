@@ -59,6 +59,7 @@ import numpy as np
 import shapely.geometry
 import trimesh
 
+from wgps.files import atomic_write, export_layer
 from wgps.scene.object_usd import define_mesh, new_object_stage
 from wgps.scene.parts import (
     ALL_FAMILIES,
@@ -436,14 +437,14 @@ def write_object_usd(path: Path, mesh, mass: float, description: str, colour, cu
         obj.SetCustomDataByKey(f"wgps:{key}", value)
     define_mesh(stage, mesh, colour)
     path.parent.mkdir(parents=True, exist_ok=True)
-    stage.GetRootLayer().Export(str(path))
+    export_layer(stage.GetRootLayer(), path)
 
 
 def write_part(folder: Path, part: Part) -> tuple[Path, Path]:
     """Write ``part`` as ``<name>.stl`` and ``<name>.usda`` into ``folder``; the two paths."""
     folder.mkdir(parents=True, exist_ok=True)
     stl, usd = folder / f"{part.name}.stl", folder / f"{part.name}.usda"
-    stl.write_bytes(part.mesh.export(file_type="stl"))
+    atomic_write(stl, part.mesh.export(file_type="stl"))
     size = " x ".join(f"{1000 * e:.0f}" for e in part.size)
     description = (
         f"Generated {part.family} ({part.variant}), {size} mm, {1000 * part.mass:.0f} g "
@@ -472,5 +473,5 @@ def write_set(folder: Path, set_name: str, seed: int, parts: list[Part]) -> Path
         "parts": [p.manifest_entry() for p in parts],
     }
     path = folder / MANIFEST
-    path.write_text(json.dumps(manifest, indent=1) + "\n")
+    atomic_write(path, json.dumps(manifest, indent=1) + "\n")
     return path

@@ -164,7 +164,8 @@ def _rpy_matrix(rpy) -> np.ndarray:
     )
 
 
-def _joint_transform(joint: ET.Element) -> np.ndarray:
+def joint_transform(joint: ET.Element) -> np.ndarray:
+    """[4, 4] the fixed transform of a URDF ``<joint>`` element's origin (xyz, rpy)."""
     origin = joint.find("origin")
     xyz = [float(v) for v in origin.get("xyz", "0 0 0").split()] if origin is not None else [0.0] * 3
     rpy = [float(v) for v in origin.get("rpy", "0 0 0").split()] if origin is not None else [0.0] * 3
@@ -221,13 +222,11 @@ def build_right_arm_urdf(urdf_path: Path, gripper: GripperGeometry) -> RobotDesc
     if mount is None:
         raise WgpsError(f"{urdf_path}: no joint places right_arm_mount")
     by_child = {j.find("child").get("link"): j for j in joints}
-    gripper_base_in_hand = _joint_transform(by_child["right_hand_link"]) @ _joint_transform(
+    gripper_base_in_hand = joint_transform(by_child["right_hand_link"]) @ joint_transform(
         by_child["right_gripper_base_link"]
     )
 
     for name, side in ((FINGER_JOINTS[0], 1.0), (FINGER_JOINTS[1], -1.0)):
         out.append(_finger_link(name + "_link", side, gripper))
         out.append(_finger_joint(name, name + "_link", side, gripper))
-    return RobotDescription(
-        ET.tostring(out, encoding="unicode"), _joint_transform(mount), gripper_base_in_hand, gripper
-    )
+    return RobotDescription(ET.tostring(out, encoding="unicode"), joint_transform(mount), gripper_base_in_hand, gripper)

@@ -12,8 +12,6 @@ posture.
 
 from __future__ import annotations
 
-import math
-
 import newton
 import numpy as np
 import warp as wp
@@ -22,7 +20,7 @@ from wgps.config import WorldConfig
 from wgps.errors import SimulationError, WgpsError
 from wgps.grasp.planner import GraspPosture, plan_grasp
 from wgps.scene.stage import TaskScene
-from wgps.transforms import matrix_from_quat, quat_from_matrix
+from wgps.transforms import matrix_from_quat, placed_pose, quat_from_matrix
 from wgps.world import kernels
 from wgps.world.builder import Template, WorldModel
 
@@ -125,14 +123,7 @@ class Stepper(WorldModel):
 
     def object_pose(self, condition: np.ndarray) -> np.ndarray:
         """[4, 4] object pose for one condition [dx, dy, yaw]."""
-        base = self.task.object_placement.copy()
-        dx, dy, yaw = condition
-        rz = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
-        pose = base.copy()
-        pose[:3, :3] = rz @ base[:3, :3]
-        pose[0, 3] += dx
-        pose[1, 3] += dy
-        return pose
+        return placed_pose(self.task.object_placement, condition)
 
     def reset(
         self,
