@@ -35,6 +35,7 @@ import numpy as np
 import wgps
 from wgps.config import WorldConfig, load_config
 from wgps.files import atomic_output, atomic_write, writable_folder
+from wgps.scene.feasibility import check_task
 
 SHARED = {"config": "configs/world.toml", "out": Path("runs/compare_dynamics"), "smoke": False}
 OVERRIDES = True
@@ -131,6 +132,7 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     cfg = load_config(WorldConfig, args.config, args.overrides)
     writable_folder(args.out, "--out")  # before the rollouts
+    check_task(cfg)  # the object at scene.conditions: on the table, reachable, in view, liftable
     T = 12 if args.smoke else 30 if args.quick else cfg.sim.horizon
     n_max = 4 if args.smoke else min(args.samples, 8) if args.quick else args.samples
     n_test = 1 if args.smoke else min(args.test, 3) if args.quick else args.test

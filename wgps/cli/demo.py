@@ -86,6 +86,7 @@ def run(args) -> int:
     from wgps.grasp.planner import GraspError
     from wgps.grasp.scripted import scripted_grasp
     from wgps.recording import Recorder
+    from wgps.scene.feasibility import check_task
     from wgps.world import World
 
     writable_folder(args.out, "--out")
@@ -95,6 +96,7 @@ def run(args) -> int:
         stem = output_stem(spec, used)
         try:
             cfg = load_config(WorldConfig, args.config, [*args.overrides, f"scene.object={spec}"])
+            check_task(cfg, what=spec)  # a row that says why, before its World is built
             world = World(cfg, num_worlds=len(base.scene.conditions))
             with atomic_output(args.out / f"view_{stem}.png") as tmp:
                 Image.fromarray(world.render()[0]).save(tmp)

@@ -71,6 +71,7 @@ def run(args) -> int:
 
     # deferred: as above
     from wgps.policy.policy import load_policy
+    from wgps.scene.feasibility import check_task
     from wgps.world import random_conditions
 
     if args.trials < 1:
@@ -80,6 +81,8 @@ def run(args) -> int:
     check_objects(objects, cfg.scene)
     torch.set_num_threads(1)
     conditions = random_conditions(args.trials, args.spread, np.random.default_rng(args.seed))
+    for obj in objects:  # every object's task before the first episode
+        check_task(with_object(cfg, obj), conditions, what=f"--objects {obj}")
     rows = [profile(policy, cfg, obj, conditions) for obj in tqdm(objects, desc="episodes", unit="object")]
     planned = np.array([r["grasp_height_cm"] for r in rows])
     final = planned + np.array([r["z_end_cm"] for r in rows])
