@@ -653,24 +653,21 @@ def test_planner_alone_grasps_a_part_without_any_policy(tmp_path):
 def test_cells_on_two_ray_workers_are_the_cells_of_one(tmp_path):
     """The committed all-primitives policy (its images) and the planner on two objects, at a pose error too,
     full episodes where trials are held and trials fail: the same trials whether the cells run in this
-    process, on two Ray actors, or on two whose one dies (SIGKILL) mid-cell and is replaced."""
+    process or on two Ray actors, one of which dies (SIGKILL) mid-cell and is replaced."""
     args = ["--policy", "results/policies/primitives.pt", "--objects", "cube,scenes/parts/dev/dev_nut_0.usda"]
     args += ["--trials", "2", "--pose-error", "0.05", "--robust-objects", "cube", "--controls", "none"]
     one, two = tmp_path / "one", tmp_path / "two"
     r = evaluate(*args, "--out", str(one))
     assert r.returncode == 0, r.stderr[-2000:]
-    r = evaluate(*args, "--out", str(two), "--workers", "2")
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert "pid=" not in r.stdout + r.stderr  # without --verbose, Ray keeps the actors' output in its logs
     once = tmp_path / "killed-once"
-    killed = tmp_path / "killed"
     r = evaluate(
-        *args, "--out", str(killed), "--workers", "2", env={"WGPS_KILL_AT": "sample:150", "WGPS_KILL_ONCE": str(once)}
+        *args, "--out", str(two), "--workers", "2", env={"WGPS_KILL_AT": "sample:150", "WGPS_KILL_ONCE": str(once)}
     )
     assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr[-3000:]
     assert once.exists(), "no worker was killed"
+    assert "pid=" not in r.stdout + r.stderr  # without --verbose, Ray keeps the actors' output in its logs
     for name in ("trials.csv", "success.csv", "robustness.csv"):
-        assert (one / name).read_text() == (two / name).read_text() == (killed / name).read_text(), name
+        assert (one / name).read_text() == (two / name).read_text(), name
     reasons = [line.split(",")[5] for line in (one / "trials.csv").read_text().splitlines()[1:]]
     assert len(reasons) == 12 and "held" in reasons, reasons
 

@@ -62,11 +62,11 @@ def train(out: Path, *args, env=None) -> subprocess.CompletedProcess:
 
 
 def _behaviour(out: Path):
-    """metrics.csv and result.json less wall times, and the final controllers' bytes."""
+    """metrics.csv and result.json less wall times and code versions, and the final controllers' bytes."""
     with open(out / "metrics.csv") as f:
-        rows = [{k: v for k, v in r.items() if not k.startswith("t_")} for r in csv.DictReader(f)]
+        rows = [{k: v for k, v in r.items() if not k.startswith("t_") and k != "code"} for r in csv.DictReader(f)]
     result = json.loads((out / "result.json").read_text())
-    result = {k: v for k, v in result.items() if not k.endswith("seconds")}
+    result = {k: v for k, v in result.items() if not k.endswith("seconds") and k != "code"}
     with open(out / "checkpoint.pkl", "rb") as f:
         state = pickle.load(f)["algorithm"]
     return rows, result, state["K"].tobytes(), state["k"].tobytes()
