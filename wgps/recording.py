@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import io
 import sys
 from pathlib import Path
 
@@ -57,10 +58,12 @@ class Recorder:
         self.frames += 1
 
     def close(self) -> None:
-        # ViewerUSD announces the file on stdout; keep stdout clean for --json output.
-        with contextlib.redirect_stdout(sys.stderr):
+        # ViewerUSD announces the file it wrote, the temporary one, on stdout: said instead on stderr once it
+        # has its name (stdout stays clean for --json output).
+        with contextlib.redirect_stdout(io.StringIO()):
             self.viewer.close()
         self._output.close()
+        print(f"USD recording: {self.path}", file=sys.stderr)
 
 
 def record_rollout(world, path: str | Path, torques: np.ndarray, grasp: bool = False):
