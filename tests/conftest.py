@@ -4,9 +4,9 @@ kernels (cached in ~/.cache/warp after the first run) and reads Baxter's meshes.
 Tests marked ``slow`` build worlds and run grasps or training runs; ``python -m pytest -m "not slow"``
 is the quick loop.
 
-No environment variable is set here: the only one the code reads is ``WGPS_KILL_AT`` (the
-fault-injection hook of :func:`wgps.files.fault_point`, which the tests that use it pass to their own
-subprocesses). The commands silence Warp unless given ``--verbose``; in-process, Warp is silenced
+No environment variable is set here: the only ones the code reads are the fault-injection hooks of
+:mod:`wgps.files` (``WGPS_KILL_AT``, ``WGPS_KILL_ONCE``, ``WGPS_FAIL_WRITE``), which the tests that use them
+pass to their own subprocesses. The commands silence Warp unless given ``--verbose``; in-process, Warp is silenced
 directly below.
 
 The property tests (hypothesis) draw new examples on every run, except where ``CI`` is set (to any
@@ -108,3 +108,80 @@ def linear_problem(T=8, dX=4, dU=2, seed=0):
     Cm = np.tile(np.block([[Q, np.zeros((dX, dU))], [np.zeros((dU, dX)), R]]), (T, 1, 1))
     info = TrajInfo(dyn, Cm, np.zeros((T, dX + dU)), np.zeros(T), rng.normal(size=dX), 1e-3 * np.eye(dX))
     return A, B, Q, R, info
+
+
+#: A training run of seconds: trajectory optimisation on the cylinder, 10 steps, one condition.
+TINY = [
+    "--config",
+    "configs/trajopt_cylinder.toml",
+    "--sim.horizon",
+    "10",
+    "--scene.conditions",
+    "[[0.0, 0.0, 0.0]]",
+    "--algorithm.iterations",
+    "1",
+    "--algorithm.samples_per_condition",
+    "2",
+    "--grasp.close_steps",
+    "2",
+    "--grasp.return_steps",
+    "2",
+    "--grasp.hold_steps",
+    "1",
+]
+
+
+def tiny_mdgps(vision_dir) -> list[str]:
+    """A tiny MDGPS run on the cylinder, its vision net trained (or found) in ``vision_dir``."""
+    return [
+        "--config",
+        "configs/mdgps_cylinder.toml",
+        "--sim.horizon",
+        "10",
+        "--algorithm.objects",
+        "cylinder",
+        "--algorithm.conditions_per_object",
+        "1",  # one random placement per iteration
+        "--algorithm.iterations",
+        "2",
+        "--algorithm.frozen_conv_iterations",
+        "1",  # both S-step phases run
+        "--algorithm.samples_per_condition",
+        "2",
+        "--policy.sstep_iterations",
+        "10",
+        "--policy.full_sstep_iterations",
+        "2",
+        "--policy.batch_size",
+        "8",
+        "--vision.images",
+        "6",
+        "--vision.epochs",
+        "1",
+        "--vision.objects",
+        "cylinder",
+        "--vision.dir",
+        str(vision_dir),
+        "--grasp.close_steps",
+        "2",
+        "--grasp.return_steps",
+        "2",
+        "--grasp.hold_steps",
+        "1",
+    ]
+
+
+def run_behaviour(out):
+    """A run folder's behaviour: metrics.csv and result.json without wall times and code versions, the
+    final controllers' bytes and the RNG state."""
+    import csv
+    import json
+    import pickle
+
+    with open(out / "metrics.csv") as f:
+        rows = [{k: v for k, v in r.items() if not k.startswith("t_") and k != "code"} for r in csv.DictReader(f)]
+    result = json.loads((out / "result.json").read_text())
+    result = {k: v for k, v in result.items() if not k.endswith("seconds") and k != "code"}
+    with open(out / "checkpoint.pkl", "rb") as f:
+        state = pickle.load(f)["algorithm"]
+    return rows, result, np.concatenate([state["K"].ravel(), state["k"].ravel()]).tobytes(), state["rng"]

@@ -6,7 +6,6 @@ or in one line, with nothing left behind."""
 from __future__ import annotations
 
 import csv
-import json
 import os
 import pickle
 import signal
@@ -17,27 +16,14 @@ import uuid
 from pathlib import Path
 
 import pytest
+from conftest import TINY, run_behaviour, tiny_mdgps
 
 from wgps.config import PROJECT_ROOT
 
-TINY = [
-    "--config",
-    "configs/trajopt_cylinder.toml",
-    "--sim.horizon",
-    "10",
-    "--scene.conditions",
-    "[[0.0, 0.0, 0.0]]",
-    "--algorithm.samples_per_condition",
-    "2",
-    "--grasp.close_steps",
-    "2",
-    "--grasp.return_steps",
-    "2",
-    "--grasp.hold_steps",
-    "1",
-    "--algorithm.objects",
-    '["cylinder", "cube"]',
-]
+#: Two objects: a job each, so each of two Ray actors runs one.
+TWO_OBJECTS = ["--algorithm.objects", '["cylinder", "cube"]']
+#: The tiny trajectory run (conftest) on both.
+TINY_TWO = [*TINY, *TWO_OBJECTS]
 
 
 #: A committed policy (the all-primitives set's) for the commands that read one.
@@ -49,9 +35,9 @@ def _env(**extra) -> dict:
 
 
 def train(out: Path, *args, env=None) -> subprocess.CompletedProcess:
-    """``wgps train --out out`` with ``args`` (the tiny trajectory run :data:`TINY` on two workers unless
+    """``wgps train --out out`` with ``args`` (the tiny trajectory run :data:`TINY_TWO` on two workers unless
     ``args`` name a config and workers)."""
-    base = [] if "--config" in args else ["--workers", "2", *TINY]
+    base = [] if "--config" in args else ["--workers", "2", *TINY_TWO]
     return subprocess.run(
         [sys.executable, "-m", "wgps", "train", "--out", str(out), *base, *args],
         cwd=PROJECT_ROOT,
@@ -59,17 +45,6 @@ def train(out: Path, *args, env=None) -> subprocess.CompletedProcess:
         text=True,
         env=env or _env(),
     )
-
-
-def _behaviour(out: Path):
-    """metrics.csv and result.json less wall times and code versions, and the final controllers' bytes."""
-    with open(out / "metrics.csv") as f:
-        rows = [{k: v for k, v in r.items() if not k.startswith("t_") and k != "code"} for r in csv.DictReader(f)]
-    result = json.loads((out / "result.json").read_text())
-    result = {k: v for k, v in result.items() if not k.endswith("seconds") and k != "code"}
-    with open(out / "checkpoint.pkl", "rb") as f:
-        state = pickle.load(f)["algorithm"]
-    return rows, result, state["K"].tobytes(), state["k"].tobytes()
 
 
 def _tagged(tag: str) -> list[int]:
@@ -91,47 +66,6 @@ def _wait_gone(tag: str, seconds: float = 60.0) -> list[int]:
     return left
 
 
-def _mdgps(vision_dir: Path) -> list[str]:
-    """A tiny MDGPS run on two objects (a job each, so each actor runs one), its vision net in
-    ``vision_dir``."""
-    return [
-        "--config",
-        "configs/mdgps_cylinder.toml",
-        "--sim.horizon",
-        "10",
-        "--algorithm.objects",
-        '["cylinder", "cube"]',
-        "--algorithm.conditions_per_object",
-        "1",
-        "--algorithm.iterations",
-        "2",
-        "--algorithm.frozen_conv_iterations",
-        "1",
-        "--algorithm.samples_per_condition",
-        "2",
-        "--policy.sstep_iterations",
-        "10",
-        "--policy.full_sstep_iterations",
-        "2",
-        "--policy.batch_size",
-        "8",
-        "--vision.images",
-        "6",
-        "--vision.epochs",
-        "1",
-        "--vision.objects",
-        "cylinder",
-        "--vision.dir",
-        str(vision_dir),
-        "--grasp.close_steps",
-        "2",
-        "--grasp.return_steps",
-        "2",
-        "--grasp.hold_steps",
-        "1",
-    ]
-
-
 def _policy_weights(out: Path) -> list[bytes]:
     import torch
 
@@ -148,7 +82,7 @@ def test_a_worker_killed_mid_iteration_is_replaced_and_the_numbers_do_not_change
     """MDGPS on two Ray workers; one actor dies (SIGKILL) in the middle of its second job's sampling, Ray
     restarts it and retries the job: metrics.csv, the final controllers and policy.pt equal those of the
     run where nothing died (the learner on one thread, so its S-steps are bit-reproducible)."""
-    args = ["--workers", "2", *_mdgps(tmp_path / "vision")]
+    args = ["--workers", "2", *tiny_mdgps(tmp_path / "vision"), *TWO_OBJECTS]
     one_thread = {"OMP_NUM_THREADS": "1"}
     plain = train(tmp_path / "plain", *args, env=_env(**one_thread))
     assert plain.returncode == 0, plain.stderr[-2000:]
@@ -157,7 +91,7 @@ def test_a_worker_killed_mid_iteration_is_replaced_and_the_numbers_do_not_change
     assert r.returncode == 0, r.stderr[-2000:]
     assert once.exists(), "no worker was killed"
     assert "Traceback" not in r.stderr
-    assert _behaviour(tmp_path / "killed") == _behaviour(tmp_path / "plain")
+    assert run_behaviour(tmp_path / "killed") == run_behaviour(tmp_path / "plain")
     assert _policy_weights(tmp_path / "killed") == _policy_weights(tmp_path / "plain")
 
 
@@ -188,7 +122,7 @@ def test_a_stopped_learner_leaves_no_ray_process_behind(tmp_path, how):
             "2",
             "--out",
             str(tmp_path / "run"),
-            *TINY,
+            *TINY_TWO,
             "--algorithm.iterations",
             "50",
         ],
@@ -307,7 +241,7 @@ def test_a_full_disk_mid_run_ends_in_one_line_and_the_run_resumes_to_the_same_nu
     """The second iteration's checkpoint fails to write (as on a full disk): one line naming it, the first
     iteration's checkpoint and metrics intact, no temporary file; --resume then ends where a run without
     the fault ends. (A derived file, metrics.csv or .png, that fails is a warning: the checkpoint holds it.)"""
-    args = ["--workers", "1", *TINY, "--algorithm.iterations", "3"]
+    args = ["--workers", "1", *TINY_TWO, "--algorithm.iterations", "3"]
     plain = train(tmp_path / "plain", *args)
     assert plain.returncode == 0, plain.stderr[-2000:]
     out = tmp_path / "full-disk"
@@ -323,7 +257,7 @@ def test_a_full_disk_mid_run_ends_in_one_line_and_the_run_resumes_to_the_same_nu
     assert not list(out.glob("*.tmp*"))
     r = train(out, *args, "--resume")
     assert r.returncode == 0, r.stderr[-2000:]
-    assert _behaviour(out) == _behaviour(tmp_path / "plain")
+    assert run_behaviour(out) == run_behaviour(tmp_path / "plain")
 
 
 # -- inputs that are numbers but describe no task -----------------------------------------------------
@@ -429,7 +363,7 @@ def test_a_camera_that_sees_no_table_and_a_grip_too_weak_to_hold_are_refused():
 
 def test_training_an_infeasible_task_is_one_line_before_any_folder_or_compute(tmp_path):
     out = tmp_path / "run"
-    r = train(out, "--workers", "1", *TINY, "--scene.conditions", "[[0.0, 0.0, 0.0], [0.6, 0.0, 0.0]]")
+    r = train(out, "--workers", "1", *TINY_TWO, "--scene.conditions", "[[0.0, 0.0, 0.0], [0.6, 0.0, 0.0]]")
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
     (line,) = r.stderr.strip().splitlines()
     assert line.startswith("error: cylinder (scene.conditions) at [dx, dy, yaw] = [+0.600") and "off the table" in line

@@ -10,27 +10,9 @@ import subprocess
 import sys
 
 import pytest
+from conftest import TINY, run_behaviour, tiny_mdgps
 
 from wgps.config import PROJECT_ROOT
-
-TINY = [
-    "--config",
-    "configs/trajopt_cylinder.toml",
-    "--sim.horizon",
-    "10",
-    "--scene.conditions",
-    "[[0.0, 0.0, 0.0]]",
-    "--algorithm.iterations",
-    "1",
-    "--algorithm.samples_per_condition",
-    "2",
-    "--grasp.close_steps",
-    "2",
-    "--grasp.return_steps",
-    "2",
-    "--grasp.hold_steps",
-    "1",
-]
 
 
 def run(*args):
@@ -82,45 +64,6 @@ def test_a_retired_key_on_the_command_line_is_one_line(tmp_path):
 
 
 CHECKPOINTS = ("checkpoint.prev.pkl", "checkpoint.pkl")
-
-
-def tiny_mdgps(vision_dir) -> list[str]:
-    return [
-        "--config",
-        "configs/mdgps_cylinder.toml",
-        "--sim.horizon",
-        "10",
-        "--algorithm.objects",
-        "cylinder",
-        "--algorithm.conditions_per_object",
-        "1",  # one random placement per iteration
-        "--algorithm.iterations",
-        "2",
-        "--algorithm.frozen_conv_iterations",
-        "1",  # both S-step phases run
-        "--algorithm.samples_per_condition",
-        "2",
-        "--policy.sstep_iterations",
-        "10",
-        "--policy.full_sstep_iterations",
-        "2",
-        "--policy.batch_size",
-        "8",
-        "--vision.images",
-        "6",
-        "--vision.epochs",
-        "1",
-        "--vision.objects",
-        "cylinder",
-        "--vision.dir",
-        str(vision_dir),
-        "--grasp.close_steps",
-        "2",
-        "--grasp.return_steps",
-        "2",
-        "--grasp.hold_steps",
-        "1",
-    ]
 
 
 def _rows(path, keys=("mean_cost", "final_eef_distance_m", "kl")):
@@ -235,20 +178,6 @@ def test_code_segments_name_the_code_of_each_stretch_of_iterations():
     assert code_segments([], "c3") == "c3"
 
 
-def _behaviour(out):
-    """metrics.csv and result.json without wall times and code versions, and the final controllers."""
-    import pickle
-
-    import numpy as np
-
-    rows = [{k: v for k, v in r.items() if not k.startswith("t_") and k != "code"} for r in _dict_rows(out)]
-    result = json.loads((out / "result.json").read_text())
-    result = {k: v for k, v in result.items() if k not in ("train_seconds", "eval_seconds", "code")}
-    with open(out / "checkpoint.pkl", "rb") as f:
-        state = pickle.load(f)["algorithm"]
-    return rows, result, np.concatenate([state["K"].ravel(), state["k"].ravel()]).tobytes(), state["rng"]
-
-
 def _dict_rows(out):
     import csv
 
@@ -283,7 +212,7 @@ def test_killed_anywhere_resumes_bit_identical(tmp_path):
     args[args.index("--algorithm.iterations") + 1] = "3"
     full = tmp_path / "full"
     _train_until_done(full, args)
-    expected = _behaviour(full)
+    expected = run_behaviour(full)
     # Sampling steps 1-10 are iteration 0, 11-20 iteration 1, 21-30 iteration 2; writes and plots count
     # once per iteration. One random step of sampling (fixed seed: the test is repeatable), a checkpoint
     # write and a plot: each process start costs ~15 s, so three points keep the test near 2 minutes.
@@ -291,7 +220,7 @@ def test_killed_anywhere_resumes_bit_identical(tmp_path):
     for point in (f"sample:{step}", "write:checkpoint.pkl:2", "plot:3"):
         out = tmp_path / point.replace(":", "_")
         assert _train_until_done(out, args, env={"WGPS_KILL_AT": point}), f"{point} never killed the run"
-        assert _behaviour(out) == expected, point
+        assert run_behaviour(out) == expected, point
 
 
 @pytest.mark.slow
@@ -381,4 +310,4 @@ def test_two_ray_workers_give_the_numbers_of_one(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     keys = ("mean_cost", "final_eef_distance_m", "kl", "eta", "grasp_success")
     assert _rows(one, keys) == _rows(two, keys)
-    assert _behaviour(one) == _behaviour(two)
+    assert run_behaviour(one) == run_behaviour(two)
