@@ -23,9 +23,15 @@ from wgps.config import PROJECT_ROOT
 
 WGPS = [sys.executable, "-m", "wgps"]
 
-#: (command line after ``wgps``, the module it runs): every command and every bench target
-ENTRIES = [([name], path) for name, path in COMMANDS.items() if name != "bench"] + [
-    (["bench", target], path) for target, path in importlib.import_module(COMMANDS["bench"]).TARGETS.items()
+#: (command line after ``wgps``, the module it runs): every command, and every target of those with targets
+ENTRIES = [
+    entry
+    for name, path in COMMANDS.items()
+    for entry in (
+        [([name, t], p) for t, p in importlib.import_module(path).TARGETS.items()]
+        if hasattr(importlib.import_module(path), "TARGETS")
+        else [([name], path)]
+    )
 ]
 
 
@@ -196,7 +202,7 @@ def test_smoke_runs_print_finite_json(args):
 
 @pytest.mark.slow
 def test_compare_dynamics_smoke_writes_finite_tables(tmp_path):
-    r = _run("compare-dynamics", "--smoke", "--out", str(tmp_path))
+    r = _run("compare-dynamics", "prediction", "--smoke", "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr[-3000:]
     rows = list(csv.DictReader(open(tmp_path / "compare_dynamics.csv")))
     assert [r["mode"] for r in rows] == ["analytic", "analytic-fd", "fitted", "analytic+fitted"]

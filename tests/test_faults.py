@@ -411,7 +411,8 @@ def test_evaluating_at_a_spread_beyond_the_camera_is_one_line_before_any_cell(tm
         "parts --set dev",
         "grasp-table --objects cylinder",
         f"reach-profile --policy {POLICY}",
-        "compare-dynamics",
+        "compare-dynamics prediction",
+        "compare-dynamics trajopt",
         "scenes",
     ],
 )

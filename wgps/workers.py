@@ -12,6 +12,9 @@ before Ray); otherwise on that many Ray actors, a job per actor at a time, on a 
 itself (``ray_address = ""``) or on the cluster at ``ray_address`` (``ray start --head`` on one machine,
 ``ray start --address HEAD:6379`` on the others, each with this project installed).
 
+:meth:`Pool.map` runs a module-level function over items the same way, one item per worker at a time,
+giving each result as it ends (``wgps compare-dynamics trajopt``: a whole training per item).
+
 A job is data, so a job whose actor dies (killed, out of memory, its machine gone) is run again: Ray
 restarts the actor (its Worlds are rebuilt on its next job) and retries the job on it once, with the
 same numbers. A job that fails twice ends the run with one line naming the job and the cause.
@@ -24,6 +27,7 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -134,6 +138,11 @@ class Worker:
         except WgpsError as exc:
             return JobResult(None, {}, {}, 0.0, error=exc)
 
+    def call(self, fn, item):
+        """``fn(item)`` here (:meth:`Pool.map`): ``fn`` a module-level function, ``item`` data."""
+        fault_point("job")
+        return fn(item)
+
     def _run(self, job: Job) -> JobResult:
         fault_point("job")
         world = self.world(job.name, len(job.placements))
@@ -177,6 +186,31 @@ def _death(exc: Exception) -> str:
         if isinstance(exc, kind):
             return words
     return type(exc).__name__
+
+
+def _get(ref, label: str):
+    """The result of a Ray task: a :class:`WgpsError` raised on the worker as itself, a worker that died
+    twice as one line naming ``label``."""
+    import ray  # deferred: as in Pool._start
+
+    died = (
+        ray.exceptions.RayActorError,
+        ray.exceptions.WorkerCrashedError,
+        ray.exceptions.NodeDiedError,
+        ray.exceptions.OutOfMemoryError,
+    )
+    try:
+        return ray.get(ref)
+    except ray.exceptions.RayTaskError as exc:
+        cause = getattr(exc, "cause", None)
+        if isinstance(cause, WgpsError):  # a user's mistake found on a worker: its one-line message
+            raise cause from None
+        raise
+    except died as exc:
+        raise WgpsError(
+            f"the job of {label} failed twice on Ray workers (the last time: "
+            f"{_death(exc)}; Ray's log above has more): the run stops here, what it saved is kept"
+        ) from None
 
 
 class Pool:
@@ -248,33 +282,35 @@ class Pool:
             return [self.local.run(job) for job in jobs]
         if not self._actors:
             self._start()
-        import ray  # deferred: as in _start
 
         refs = []
         for job, a in zip(jobs, self._assign(jobs)):
             job.progress = False  # bars from several processes would interleave
             refs.append(self._actors[a].run.remote(job))
-        died = (
-            ray.exceptions.RayActorError,
-            ray.exceptions.WorkerCrashedError,
-            ray.exceptions.NodeDiedError,
-            ray.exceptions.OutOfMemoryError,
-        )
-        results = []
-        for job, ref in zip(jobs, refs):
-            try:
-                results.append(ray.get(ref))
-            except ray.exceptions.RayTaskError as exc:
-                cause = getattr(exc, "cause", None)
-                if isinstance(cause, WgpsError):  # a user's mistake found on a worker: its one-line message
-                    raise cause from None
-                raise
-            except died as exc:
-                raise WgpsError(
-                    f"the job of {job.label or job.name} failed twice on Ray workers (the last time: "
-                    f"{_death(exc)}; Ray's log above has more): the run stops here, what it saved is kept"
-                ) from None
-        return results
+        return [_get(ref, job.label or job.name) for job, ref in zip(jobs, refs)]
+
+    def map(self, fn, items: list, labels: list[str]) -> Iterator[tuple[int, object]]:
+        """``fn(item)`` for each of ``items`` (``fn`` a module-level function, each item data), one item per
+        worker at a time: yields ``(index, result)`` as each one ends (in this process, in their order), so
+        the caller keeps each result at once. An item whose worker dies is run again as a job is; one that
+        fails twice ends the run with one line naming its label."""
+        if self.local is not None:
+            for i, item in enumerate(items):
+                yield i, self.local.call(fn, item)
+            return
+        if not self._actors:
+            self._start()
+        import ray  # deferred: as in _start
+
+        queue, free, pending = list(enumerate(items)), list(range(len(self._actors))), {}
+        while queue or pending:
+            while queue and free:
+                (i, item), a = queue.pop(0), free.pop(0)
+                pending[self._actors[a].call.remote(fn, item)] = (i, a)
+            (ref,), _ = ray.wait(list(pending), num_returns=1)
+            i, a = pending.pop(ref)
+            free.append(a)
+            yield i, _get(ref, labels[i])
 
     def close(self) -> None:
         """Stop the actors and leave Ray (a local Ray this process started ends with it)."""

@@ -48,25 +48,27 @@ LIBRARIES = ("warp-lang", "newton", "mujoco", "mujoco-warp", "torch")
 
 
 class CellCache:
-    """Measured cells in a JSON file, written atomically after each one."""
+    """Measured cells in a JSON file, written atomically after each one; a cell's outcome is its ``payload``
+    field (an evaluation's: ``trials``), beside the fields that describe it."""
 
-    def __init__(self, path: Path, fresh: bool = False):
-        self.path = path
+    def __init__(self, path: Path, fresh: bool = False, payload: str = "trials"):
+        self.path, self.payload = path, payload
         self.cells: dict[str, dict] = {}
         self.reused = self.measured = 0
         if path.is_file() and not fresh:
             self.cells = _read_cells(path)
 
-    def get(self, key: str) -> list[dict] | None:
-        """The cell's trials (see :meth:`TrialResult.per_trial`), or None if it was never measured."""
+    def get(self, key: str):
+        """The cell's outcome (an evaluation's: its trials, see :meth:`TrialResult.per_trial`), or None if it
+        was never measured."""
         cell = self.cells.get(key)
-        trials = None if cell is None else cell.get("trials")
-        self.reused += trials is not None
-        return trials
+        outcome = None if cell is None else cell.get(self.payload)
+        self.reused += outcome is not None
+        return outcome
 
-    def put(self, key: str, description: dict, trials: list[dict]) -> None:
+    def put(self, key: str, description: dict, outcome) -> None:
         self.measured += 1
-        self.cells[key] = {**description, "trials": trials}
+        self.cells[key] = {**description, self.payload: outcome}
         atomic_write(self.path, json.dumps(self.cells, indent=1))
 
 
@@ -172,6 +174,13 @@ def _stage_digest(cfg: WorldConfig) -> str:
     """The stage's USD file and what it references (its own object among them), by content."""
     path = resolve_path(cfg.scene.stage)
     return usd_digest(path) if path.is_file() else cfg.scene.stage
+
+
+def run_key(cfg: WorldConfig, **settings) -> str:
+    """The key of a run of ``cfg`` (a training, say) with ``settings``: the whole config, the stage and the
+    object by content, the code version and the libraries' versions, as a cell's (:class:`ObjectTrials`)."""
+    parts = {"stage": _stage_digest(cfg), "object": object_digest(cfg.scene.object), "code": code_version()}
+    return _digest(to_dict(cfg), parts, library_versions(), settings)
 
 
 def image_control(variant: str) -> str:

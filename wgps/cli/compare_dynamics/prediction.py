@@ -1,7 +1,8 @@
-"""Compare the dynamics modes: analytic (tape, fd), fitted (GPS), analytic+fitted.
+"""Held-out prediction errors of analytic (tape, fd), fitted (GPS) and analytic+fitted dynamics.
 
-    wgps compare-dynamics [--config configs/world.toml] [--samples 20] [--test 5] [--quick] [--smoke]
-                          [--json] [--out runs/compare_dynamics] [--section.key VALUE ...]
+    wgps compare-dynamics prediction [--config configs/world.toml] [--samples 20] [--test 5] [--quick]
+                                     [--smoke] [--json] [--out runs/compare_dynamics/prediction]
+                                     [--section.key VALUE ...]
 
 Draws trajectories from a noisy joint-space PD controller (towards the grasping posture of
 condition 0) in batched worlds, holds out ``--test`` of them, and fits every mode on the first
@@ -37,7 +38,7 @@ from wgps.config import WorldConfig, load_config
 from wgps.files import atomic_output, atomic_write, writable_folder
 from wgps.scene.feasibility import check_task
 
-SHARED = {"config": "configs/world.toml", "out": Path("runs/compare_dynamics"), "smoke": False}
+SHARED = {"config": "configs/world.toml", "out": Path("runs/compare_dynamics/prediction"), "smoke": False}
 OVERRIDES = True
 
 MODES = ("analytic", "analytic-fd", "fitted", "analytic+fitted")
