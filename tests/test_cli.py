@@ -201,6 +201,20 @@ def test_smoke_runs_print_finite_json(args):
 
 
 @pytest.mark.slow
+def test_compare_dynamics_linearisation_smoke_times_and_checks_every_method(tmp_path):
+    r = _run("compare-dynamics", "linearisation", "--smoke", "--json", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads(r.stdout)
+    assert all(res[f"{m}_s_per_episode"] > 0 for m in ("tape", "fd", "mujoco"))
+    rows = list(csv.DictReader(open(tmp_path / "linearisation.csv")))
+    assert len(rows) == res["horizon"] - 1
+    # In free motion every method agrees with its simulator's central differences.
+    free = [r for r in rows if r["phase"] == "free motion"]
+    assert free and all(float(r["tape_error"]) < 1e-2 and float(r["mujoco_error"]) < 1e-2 for r in free)
+    assert (tmp_path / "linearisation.png").stat().st_size > 1000
+
+
+@pytest.mark.slow
 def test_compare_dynamics_smoke_writes_finite_tables(tmp_path):
     r = _run("compare-dynamics", "prediction", "--smoke", "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr[-3000:]

@@ -19,6 +19,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +40,32 @@ PHASES = {
     "t_dynamics": "linearisation (and cost expansion)",
     "t_trajopt": "C-step",
 }
+
+
+def pd_samples(cfg: WorldConfig, n: int, T: int, seed: int, lower: float = 0.0):
+    """(samples, seconds, world): n trajectories of T steps of a noisy joint-space PD controller towards
+    the grasping posture of condition 0, lowered by ``lower`` [m] (``wgps compare-dynamics prediction``
+    and ``linearisation``), in one World of n worlds."""
+    # deferred: the simulator (Warp) loads only when a comparison runs
+    from wgps.controller import LinearGaussianController
+    from wgps.ik import solve_tool_ik
+    from wgps.sampling import sample
+    from wgps.world import DX, World
+
+    world = World(cfg, num_worlds=n)
+    cond = np.zeros((n, 3)) + np.asarray(cfg.scene.conditions[0])
+    world.reset(cond)
+    target = world.grasps[0].tool_pose.copy()
+    target[2, 3] -= lower
+    q_star = solve_tool_ik(world, target[None])[0]
+    # Gains from the arm's inertia at the start: a 3 rad/s, critically damped joint-space PD.
+    inertia = np.diag(world.mass_matrix()[0])
+    omega = 3.0
+    ctrl = LinearGaussianController.joint_pd(T, DX, q_star, inertia * omega**2, 2.0 * omega * inertia, noise_std=1.0)
+    rng = np.random.default_rng(seed)
+    t0 = time.perf_counter()
+    samples = sample(world, ctrl, cond, np.zeros(n, dtype=int), rng, progress=True)
+    return samples, time.perf_counter() - t0, world
 
 
 @dataclass(frozen=True)

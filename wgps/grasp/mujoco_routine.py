@@ -113,6 +113,40 @@ class MujocoGraspRoutine:
             d.qfrc_applied[self._finger_dof] = -grip_force
             d.ctrl[self._finger_act] = 0.0
 
+    def torque_drives(self, finger_kp: float, finger_kd: float) -> None:
+        """The episode's drives: the arm torque-controlled (``ctrl`` is its torque [N m]), the fingers held
+        at their ``ctrl`` position by a PD drive (``finger_kp`` [N/m], ``finger_kd`` [N s/m])."""
+        m = self.model
+        m.actuator_gainprm[self._arm_act, 0] = 1.0
+        m.actuator_biasprm[self._arm_act, :3] = 0.0
+        m.actuator_gainprm[self._finger_act, 0] = finger_kp
+        m.actuator_biasprm[self._finger_act, :3] = [0.0, -finger_kp, -finger_kd]
+        for d in self.data:
+            d.qfrc_applied[:] = 0.0
+
+    def step_jacobians(
+        self, w: int, arm_torque: np.ndarray, eps: float, centered: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """World ``w``'s Jacobians of one control step under :meth:`torque_drives`, the arm's torque
+        ``arm_torque: [7]`` [N m] on top of its bias forces and the fingers held where they are: A [14, 14]
+        over the arm's (q, qdot) and B [14, 7] over its torques, from MuJoCo's finite differences
+        (``mjd_transitionFD``, step ``eps``, one-sided or ``centered``) of each substep, chained. The world
+        steps on."""
+        m, d = self.model, self.data[w]
+        rows = np.concatenate([self._arm_dof, m.nv + self._arm_dof])
+        n = 2 * m.nv + m.na
+        A, B = np.zeros((n, n)), np.zeros((n, m.nu))
+        A_step, B_step = np.eye(n), np.zeros((n, m.nu))
+        d.ctrl[self._arm_act] = arm_torque
+        d.ctrl[self._finger_act] = d.qpos[[m.jnt_qposadr[m.dof_jntid[v]] for v in self._finger_dof]]
+        for _ in range(self.substeps):
+            # The bias forces held over a substep, as the episode's g(q) is held over its control step.
+            d.qfrc_applied[self._arm_dof] = d.qfrc_bias[self._arm_dof]
+            mujoco.mjd_transitionFD(m, d, eps, centered, A, B, None, None)
+            A_step, B_step = A @ A_step, A @ B_step + B
+            mujoco.mj_step(m, d)
+        return A_step[np.ix_(rows, rows)], B_step[np.ix_(rows, self._arm_act)]
+
     def load(self, world) -> None:
         """Every world's state from the World's Newton state."""
         q = world.state_0.joint_q.numpy().astype(np.float64)

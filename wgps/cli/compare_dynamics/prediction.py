@@ -35,6 +35,7 @@ import numpy as np
 
 import wgps
 from wgps.config import WorldConfig, load_config
+from wgps.dynamics_comparison import pd_samples
 from wgps.files import atomic_output, atomic_write, writable_folder
 from wgps.scene.feasibility import check_task
 
@@ -61,28 +62,6 @@ def k_step_error(dyn, test, k: int) -> float:
         errs.append(np.mean((xp - x[:, t0 + k]) ** 2))
         base.append(np.mean((x[:, t0 + k] - x[:, t0]) ** 2))
     return float(np.sqrt(np.mean(errs)) / np.sqrt(np.mean(base)))
-
-
-def draw_samples(cfg, n: int, T: int, seed: int):
-    """n trajectories of T steps from a noisy PD controller towards the grasp posture of condition 0."""
-    # deferred: the simulator (Warp) loads only when the command runs, not for --help
-    from wgps.controller import LinearGaussianController
-    from wgps.ik import solve_tool_ik
-    from wgps.sampling import sample
-    from wgps.world import DX, World
-
-    world = World(cfg, num_worlds=n)
-    cond = np.zeros((n, 3)) + np.asarray(cfg.scene.conditions[0])
-    world.reset(cond)
-    q_star = solve_tool_ik(world, world.grasps[0].tool_pose[None])[0]
-    # Gains from the arm's inertia at the start: a 3 rad/s, critically damped joint-space PD.
-    inertia = np.diag(world.mass_matrix()[0])
-    omega = 3.0
-    ctrl = LinearGaussianController.joint_pd(T, DX, q_star, inertia * omega**2, 2.0 * omega * inertia, noise_std=1.0)
-    rng = np.random.default_rng(seed)
-    t0 = time.perf_counter()
-    samples = sample(world, ctrl, cond, np.zeros(n, dtype=int), rng, progress=True)
-    return samples, time.perf_counter() - t0, world
 
 
 def make_mode(mode: str, cfg, world, T: int):
@@ -142,7 +121,7 @@ def run(args) -> int:
     modes = args.modes.split(",")
     log = sys.stderr if args.json else sys.stdout
 
-    samples, t_sample, world = draw_samples(cfg, n_max + n_test, T, cfg.seed)
+    samples, t_sample, world = pd_samples(cfg, n_max + n_test, T, cfg.seed)
     train, test = samples.take(slice(0, n_max)), samples.take(slice(n_max, n_max + n_test))
     print(f"sampled {samples.N} trajectories of {T} steps in {t_sample:.1f} s", file=log)
     rows = []
