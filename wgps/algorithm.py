@@ -227,9 +227,10 @@ class Algorithm:
         """The objects of the current iteration's conditions, in their order."""
         return list(dict.fromkeys(self.conditions[m].object for m in self.active))
 
-    def placements(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        """The worlds of object ``name``: their placements [W, 3] and condition indices [W]."""
-        conds = np.repeat(self._objects[name].conditions, self.N)
+    def placements(self, name: str, n: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The worlds of object ``name``, ``n`` per condition (default: the samples per condition): their
+        placements [W, 3] and condition indices [W]."""
+        conds = np.repeat(self._objects[name].conditions, n or self.N)
         return np.array([self.conditions[m].placement for m in conds]), conds
 
     # -- what differs between algorithms -------------------------------------------------------------
@@ -287,16 +288,20 @@ class Algorithm:
         same samples on any worker."""
         return seed_key(self.cfg.seed, "training", 3, 0 if itr is None else itr + 1, self._objects[name].index)
 
-    def run_jobs(self, itr: int | None, noisy: bool = True, recording_dir: Path | None = None) -> dict[str, JobResult]:
+    def run_jobs(
+        self, itr: int | None, noisy: bool = True, recording_dir: Path | None = None, refine=None
+    ) -> dict[str, JobResult]:
         """One job per object of the iteration (the final evaluation, ``itr = None``: of every object), run
         on the pool: samples with grasp outcomes and, when training, each condition's dynamics fit and
-        cost expansion (training draws believed-pose errors, :meth:`pose_errors`; the final evaluation
+        cost expansion, or with ``refine`` (a :class:`~wgps.refine.Refinement`) the policy's refinement
+        gradients instead (training draws believed-pose errors, :meth:`pose_errors`; the final evaluation
         gives the true pose)."""
         jobs = []
         for name in self._objects if itr is None else self.active_objects():
-            placements, conds = self.placements(name)
+            placements, conds = self.placements(name, None if refine is None else self.cfg.refine.samples_per_condition)
             pose_error, yaw_error = (None, None) if itr is None else self.pose_errors(len(conds))
-            fit = {} if itr is None else {m: self.states[m].dynamics_state for m in self._objects[name].conditions}
+            train = itr is not None and refine is None
+            fit = {m: self.states[m].dynamics_state for m in self._objects[name].conditions} if train else {}
             jobs.append(
                 Job(
                     name,
@@ -313,6 +318,7 @@ class Algorithm:
                     progress=self.progress and itr is not None,
                     fit=fit,
                     initial_state_var=self.cfg.algorithm.initial_state_var,
+                    refine=refine,
                     label=f"{'the final evaluation' if itr is None else f'iteration {itr}'}, {name}",
                 )
             )

@@ -16,6 +16,7 @@ for which conditions an iteration samples and how many samples each gets.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +26,8 @@ from wgps.algorithm import Algorithm, IterationStats
 from wgps.controller import Controller, LinearGaussianController
 from wgps.policy.policy import GaussianPolicy, policy_net
 from wgps.policy.sstep import fit_policy_linearization
+from wgps.refine import Refiner
+from wgps.rollout import final_eef_distance
 from wgps.samples import Samples
 
 
@@ -50,6 +53,37 @@ class MDGPSStats(IterationStats):
     before its S-step: what the S-step has to close, on samples it was never fitted to."""
     distill_after_nm: float = float("nan")
     """The same after the S-step (on the samples it was fitted to)."""
+
+
+@dataclass
+class RefineStats:
+    """One refinement iteration's figures (a row of metrics.csv; :mod:`wgps.refine`)."""
+
+    iteration: int
+    mean_cost: float
+    """The samples' mean cost (the study's, with the grasp term)."""
+    final_eef_distance_m: float
+    grasp_success: float
+    grasp_offset_cm: float
+    refine_loss: float
+    """The samples' mean refinement loss L (the cost over the last ``final_steps`` and the action penalty)."""
+    grad_norm: float
+    """Norm of the mean gradient before clipping."""
+    grad_spread_first: float
+    """The first window's gradient spread over samples (:func:`wgps.refine.gradient_spread`)."""
+    grad_spread_last: float
+    """The last window's (the approach's end, where the fingers meet the object)."""
+    cut_steps: int
+    """Steps whose tape Jacobian diverged (the gradient cut there)."""
+    t_sample: float
+    t_grasp: float
+    t_dynamics: float
+    """The workers' linearisation and gradient time [s]."""
+    t_workers: float
+    t_sstep: float
+    """The learner's Adam step [s]."""
+    t_total: float
+    samples_used: int
 
 
 class MDGPSAlgorithm(Algorithm):
@@ -80,6 +114,8 @@ class MDGPSAlgorithm(Algorithm):
         self._feature_cache: tuple[np.ndarray, int, torch.Tensor] | None = None
         self._sampled_with: int | None = None
         """The encoder version the latest samples' acting policy had (None: the controllers acted)."""
+        self.refiner: Refiner | None = None
+        """The refinement's learner (:mod:`wgps.refine`), from the first refinement iteration on."""
 
     def _on_policy(self, itr: int | None) -> bool:
         return itr is None or (self.cfg.algorithm.sample_on == "policy" and itr > 0)
@@ -194,13 +230,47 @@ class MDGPSAlgorithm(Algorithm):
             "sstep_reverted": self._reverted,
         }
 
+    # -- refinement through the differentiable episode ---------------------------------------
+
+    def refine_iteration(self, itr: int) -> RefineStats:
+        """Sample every condition with the policy, and step its head along the workers' refinement gradients."""
+        t_start = time.perf_counter()
+        self._timings = {k: 0.0 for k in ("t_sample", "t_grasp", "t_dynamics", "t_workers", "t_sstep")}
+        if self.refiner is None:
+            self.refiner = Refiner(self.policy.net, self.cfg.refine)
+        self.draw_conditions()
+        results = self.run_jobs(itr, refine=self.refiner.refinement())
+        samples = Samples.concatenate([r.trials.samples for r in results.values()])
+        self.samples_used += samples.N
+        with self.timed("t_sstep"):
+            figures = self.refiner.step([r.gradients for r in results.values()])
+        cost = self.cost.eval(samples.x, samples.u).l.sum(axis=1) + self.cost.grasp_term(samples.grasp_success)
+        reach = np.concatenate([r.trials.outcome.reach_xy for r in results.values()])
+        return RefineStats(
+            iteration=itr,
+            mean_cost=float(cost.mean()),
+            final_eef_distance_m=float(final_eef_distance(samples.x).mean()),
+            grasp_success=float(samples.grasp_success.mean()),
+            grasp_offset_cm=float(100 * reach.mean()),
+            **figures,
+            **self._timings,
+            t_total=time.perf_counter() - t_start,
+            samples_used=self.samples_used,
+        )
+
     # -- checkpointing ------------------------------------------------------------------------
 
     def state_dict(self) -> dict:
-        return {**super().state_dict(), "policy": self.policy.state_dict()}
+        s = {**super().state_dict(), "policy": self.policy.state_dict()}
+        if self.refiner is not None:
+            s["refiner"] = self.refiner.state_dict()
+        return s
 
     def load_state_dict(self, s: dict) -> None:
         super().load_state_dict(s)
         self.policy.load_state_dict(s["policy"])
+        if "refiner" in s:
+            self.refiner = Refiner(self.policy.net, self.cfg.refine)
+            self.refiner.load_state_dict(s["refiner"])
         # A checkpoint from before 2026-12-24 may hold "replay" and "earlier" (policy.replay_iterations and
         # policy.average_iterations, retired): empty at their defaults, and ignored.

@@ -81,7 +81,7 @@ def plot_metrics(rows: list[dict], path: Path) -> None:
         panels.insert(5, ("sstep_loss", "S-step loss (end of each S-step)"))
     fig, axes = plt.subplots(2, (len(panels) + 1) // 2, figsize=(4 * ((len(panels) + 1) // 2), 6))
     for ax, (key, title) in zip(axes.flat, panels):
-        ax.plot(it, [r[key] for r in rows], "o-")
+        ax.plot(it, [r.get(key, float("nan")) for r in rows], "o-")
         ax.set_title(title)
         ax.set_xlabel("iteration")
         ax.grid(True, alpha=0.3)
@@ -136,10 +136,11 @@ class RunFolder:
             raise WgpsError(f"{out} already holds a run: pass --resume to continue it, or choose another --out")
         ckpt = self._read_checkpoint()
         done = ckpt["iteration"] + 1
-        wanted = cfg_dict["algorithm"]["iterations"]
+        wanted = cfg_dict["algorithm"]["iterations"] + cfg_dict["refine"]["iterations"]
         if wanted < done:
             raise WgpsError(
-                f"{out} has completed {done} iterations: --algorithm.iterations must be at least {done} to resume it"
+                f"{out} has completed {done} iterations: --algorithm.iterations (with --refine.iterations) must "
+                f"add up to at least {done} to resume it"
             )
         if old != cfg_dict:  # a longer (or shorter, still reached) run of the same training
             self._write_snapshot(cfg_dict)
@@ -190,9 +191,10 @@ class RunFolder:
 
 
 def _without_iterations(cfg_dict: dict) -> dict:
-    """The config without ``algorithm.iterations``: that key only says where the run stops, so a resumed
-    run may extend it (the iterations before are the same either way)."""
-    return {**cfg_dict, "algorithm": {k: v for k, v in cfg_dict["algorithm"].items() if k != "iterations"}}
+    """The config without ``algorithm.iterations`` and ``refine.iterations``: they only say where the run
+    stops, so a resumed run may extend it (the iterations before are the same either way)."""
+    drop = lambda section: {k: v for k, v in cfg_dict[section].items() if k != "iterations"}  # noqa: E731
+    return {**cfg_dict, "algorithm": drop("algorithm"), "refine": drop("refine")}
 
 
 def make_algorithm(cfg: WorldConfig, progress: bool = True, pool=None):
@@ -281,11 +283,10 @@ def _train(cfg, cfg_dict, out, folder, checkpoint, code, pool, name, config_path
         folder.write_derived(rows)  # a kill may have cut them short after the checkpoint
         print(f"resuming {out} after iteration {checkpoint['iteration']}")
     a = cfg.algorithm
-    bar = tqdm(
-        range(start, a.iterations), desc=f"{name} ({cfg.dynamics.kind})", unit="itr", initial=start, total=a.iterations
-    )
+    total = a.iterations + cfg.refine.iterations  # refinement iterations follow MDGPS's
+    bar = tqdm(range(start, total), desc=f"{name} ({cfg.dynamics.kind})", unit="itr", initial=start, total=total)
     for itr in bar:
-        stats = algo.iteration(itr)
+        stats = algo.iteration(itr) if itr < a.iterations else algo.refine_iteration(itr)
         rows.append({**dataclasses.asdict(stats), "code": code})
         folder.save(itr, rows, algo.state_dict(), code)
         bar.set_postfix(
@@ -312,11 +313,12 @@ def _train(cfg, cfg_dict, out, folder, checkpoint, code, pool, name, config_path
         phases = ("t_sample", "t_grasp", "t_dynamics", "t_policy_fit", "t_trajopt", "t_sstep")
         result |= {
             "final_policy": final,
-            "sstep_loss_last": rows[-1]["sstep_loss"],
+            "refine_iterations": cfg.refine.iterations,
+            "sstep_loss_last": rows[a.iterations - 1]["sstep_loss"],
             "code": code,
             "seconds": {
                 **setup_seconds,
-                **{p[2:]: float(sum(r[p] for r in rows)) for p in phases},
+                **{p[2:]: float(sum(r.get(p, 0.0) for r in rows)) for p in phases},
                 "iterations": float(sum(r["t_total"] for r in rows)),
                 "evaluation": time.perf_counter() - t0,
             },

@@ -22,6 +22,7 @@ same numbers. A job that fails twice ends the run with one line naming the job a
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import signal
@@ -30,6 +31,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -42,6 +44,9 @@ from wgps.files import fault_point
 from wgps.rollout import TrialResult, condition_info, run_trials
 from wgps.seeds import generator
 from wgps.world import World
+
+if TYPE_CHECKING:
+    from wgps.refine import Gradients, Refinement
 
 
 @dataclass
@@ -71,6 +76,8 @@ class Job:
     fit: dict[int, dict] = field(default_factory=dict)
     """Conditions whose dynamics to fit on the job's samples -> their model's state before the fit."""
     initial_state_var: float = 0.0
+    refine: Refinement | None = None
+    """Return the refinement gradients of the acting policy on the job's samples (:mod:`wgps.refine`)."""
     catch: bool = False
     """Return a :class:`~wgps.errors.WgpsError` as the result's ``error`` instead of raising it."""
     label: str = ""
@@ -88,6 +95,8 @@ class JobResult:
     """Wall time of the fits and cost expansions [s]."""
     error: WgpsError | None = None
     """What ended a job with ``catch`` (then ``trials`` is None)."""
+    gradients: Gradients | None = None
+    """A ``refine`` job's gradients (their wall time is in ``t_dynamics``)."""
 
 
 class Worker:
@@ -104,6 +113,7 @@ class Worker:
         self.cost = GraspCost(cfg.cost)
         self._worlds: dict = {}
         self._dynamics: dict = {}
+        self._linearizers: dict = {}
 
     def adopt(self, name: str, world) -> None:
         """Keep ``world`` (a World of object ``name``) to replicate from, instead of building one."""
@@ -168,7 +178,21 @@ class Worker:
                 trials.samples.take(trials.samples.condition == m), model, self.cost, job.initial_state_var
             )
             states[m] = model.state_dict()
-        return JobResult(trials, infos, states, time.perf_counter() - t0)
+        gradients = None if job.refine is None else self._gradients(job, trials.samples)
+        return JobResult(trials, infos, states, time.perf_counter() - t0, gradients=gradients)
+
+    def _gradients(self, job: Job, samples) -> Gradients:
+        """The refinement gradients of ``job``'s policy on its samples, the step linearised on the tape."""
+        from wgps.dynamics.analytic import StepLinearizer  # deferred: torch loads only for a refinement
+        from wgps.refine import policy_gradients, step_jacobians  # deferred: as above
+
+        lin = self._linearizers.get(job.name)
+        if lin is None or lin.P != samples.T - 1:
+            lin = self._linearizers[job.name] = StepLinearizer(self._worlds[job.name], samples.T - 1, "tape")
+        net = job.controller.net
+        reference = copy.deepcopy(net)
+        reference.load_state_dict(job.refine.reference)
+        return policy_gradients(net, reference, samples, step_jacobians(lin, samples), self.cost, job.refine)
 
 
 def _death(exc: Exception) -> str:

@@ -315,6 +315,30 @@ class PolicyConfig:
 
 
 @dataclass
+class RefineConfig:
+    """Refinement of the MDGPS policy through Newton's differentiable episode (:mod:`wgps.refine`), after
+    MDGPS's iterations."""
+
+    iterations: Annotated[int, Range(ge=0)] = 0
+    """Refinement iterations after ``algorithm.iterations``; 0: none. Each samples every training condition
+    with the policy, linearises each sample's steps on the tape and takes one Adam step on the policy's
+    fully connected layers."""
+    samples_per_condition: Annotated[int, Range(ge=1)] = 3
+    """Samples per condition and iteration, drawn with the policy's noise."""
+    window: Annotated[int, Range(ge=1)] = 32
+    """Steps per truncated window: the gradient flows back through at most this many steps."""
+    lr: Annotated[float, Range(gt=0)] = 1e-4
+    """Adam learning rate of the refinement."""
+    clip: Annotated[float, Range(gt=0)] = 1.0
+    """Largest norm of the averaged gradient (clipped to it)."""
+    trust: Annotated[float, Range(ge=0)] = 1.0
+    """Weight [1/(N m)^2] of the action penalty |u - u_mdgps|^2 against the policy as MDGPS left it, per step."""
+    final_steps: Annotated[int, Range(ge=1)] = 100
+    """The loss is the study's cost over the episode's last ``final_steps`` steps (per step, without the grasp
+    term) plus the action penalty over all steps."""
+
+
+@dataclass
 class VisionConfig:
     """Vision pre-training: the rendered dataset and the network whose conv layers start the policy."""
 
@@ -367,6 +391,7 @@ class WorldConfig:
     algorithm: AlgorithmConfig = field(default_factory=AlgorithmConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     vision: VisionConfig = field(default_factory=VisionConfig)
+    refine: RefineConfig = field(default_factory=RefineConfig)
 
     def validate(self) -> WorldConfig:
         """Check every value against its type and its field's :class:`Range` (every float finite), then the
@@ -407,6 +432,11 @@ class WorldConfig:
                 f"algorithm.sample_on = 'policy' (got {a.mode!r}, {a.sample_on!r}): a placement drawn afresh has no "
                 f"controller of its own to sample from "
                 f"({_fix('algorithm.placements', 'algorithm.mode', 'algorithm.sample_on')})"
+            )
+        if self.refine.iterations > 0 and a.mode != "mdgps":
+            raise ConfigError(
+                f"config key 'refine.iterations' = {self.refine.iterations} needs algorithm.mode = 'mdgps' (got "
+                f"{a.mode!r}): the refinement trains a policy ({_fix('refine.iterations', 'algorithm.mode')})"
             )
         if self.algorithm.mode == "mdgps" and not cam.width == cam.height >= MIN_POLICY_IMAGE:
             raise ConfigError(
