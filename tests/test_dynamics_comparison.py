@@ -19,6 +19,7 @@ from wgps.dynamics_comparison import (
     Cell,
     matching_samples,
     paired_difference,
+    sample_difference,
     summary_rows,
     time_to_target,
     write_report,
@@ -75,10 +76,29 @@ def test_the_paired_difference_pairs_seed_and_condition_and_matching_takes_the_f
     diff, lo, hi, n = paired_difference(outcomes, Cell("cylinder", "fitted", 5, 0, "fixed"), "analytic")
     assert n == 12 and diff == pytest.approx(-1 / 12) and lo < diff and hi == 0.0
     assert matching_samples(outcomes, "cylinder", "fixed", "fitted")[0] == 5
+    # Level on the final rollouts but below on the last iteration's 24 samples (12 of 24 against 24 of 24):
+    # not a match.
+    for seed in range(3):
+        outcomes[Cell("cylinder", "analytic", 3, seed, "fixed")] = _outcome([1.0], [True] * 4)
+        outcomes[Cell("cylinder", "fitted", 3, seed, "fixed")] = _outcome([0.5], [True] * 4)
+    diff, lo, hi = sample_difference(outcomes, Cell("cylinder", "fitted", 3, 0, "fixed"), "analytic")
+    assert diff == -0.5 and lo < diff < hi < 0
+    assert paired_difference(outcomes, Cell("cylinder", "fitted", 3, 0, "fixed"), "analytic")[:3] == (0, 0, 0)
+    assert matching_samples(outcomes, "cylinder", "fixed", "fitted")[0] == 5
     # Without the 5-sample cells fitted never matches within what was run.
     two = {c: o for c, o in outcomes.items() if c.samples == 2}
     samples, words = matching_samples(two, "cylinder", "fixed", "fitted")
     assert samples is None and words == "not within 2 per condition"
+
+
+def test_newcombes_interval_holds_the_difference_and_is_wider_for_fewer_trials():
+    from wgps.evaluate.reports import newcombe
+
+    d, lo, hi = newcombe(16, 20, 20, 20)
+    assert d == pytest.approx(-0.2) and lo < -0.2 < hi
+    d4, lo4, hi4 = newcombe(64, 80, 80, 80)
+    assert d4 == pytest.approx(-0.2) and lo < lo4 and hi4 < hi < 0.01
+    assert newcombe(5, 10, 5, 10)[0] == 0 and newcombe(5, 10, 5, 10)[1] == -newcombe(5, 10, 5, 10)[2]
 
 
 def test_the_summary_counts_each_groups_trials_over_its_seeds():

@@ -28,7 +28,7 @@ import numpy as np
 
 from wgps.config import WorldConfig, with_object
 from wgps.evaluate.cache import CellCache, run_key
-from wgps.evaluate.reports import wilson
+from wgps.evaluate.reports import newcombe, wilson
 from wgps.files import atomic_output, atomic_write
 
 #: The dynamics kinds compared, in the tables' order.
@@ -201,9 +201,7 @@ def summary_rows(outcomes: dict[Cell, dict], target: float) -> list[dict]:
     phase over the run [s], and the median time to ``target`` success [s]."""
     rows = []
     for (obj, placements, kind, samples), group in _group(outcomes).items():
-        last = [o["iterations"][-1] for o in group.values()]
-        n_last = samples * sum(len(o["final"]) for o in group.values())
-        k_last = round(sum(r["grasp_success"] * samples * len(o["final"]) for r, o in zip(last, group.values())))
+        k_last, n_last = (sum(c) for c in zip(*(_last_counts(o, samples) for o in group.values())))
         final = [f for o in group.values() for f in o["final"]]
         times = sorted(time_to_target(o, target) for o in group.values())
         iterations = len(next(iter(group.values()))["iterations"])
@@ -254,16 +252,41 @@ def paired_difference(outcomes: dict[Cell, dict], cell: Cell, reference: str, dr
     return (float(d.mean()), float(np.quantile(boot, 0.025)), float(np.quantile(boot, 0.975)), len(pairs))
 
 
+def _last_counts(outcome: dict, samples: int) -> tuple[int, int]:
+    """(successes, trials) of a run's last iteration's samples: ``samples`` per condition."""
+    n = samples * len(outcome["final"])
+    return round(outcome["iterations"][-1]["grasp_success"] * n), n
+
+
+def sample_difference(outcomes: dict[Cell, dict], cell: Cell, reference: str) -> tuple:
+    """The last iteration's sample success of ``cell``'s group minus that of kind ``reference`` at the same
+    object, placements and samples, each pooled over its seeds: (difference, 95% Newcombe interval low,
+    high); NaNs where the reference was not run."""
+    counts = {cell.kind: [0, 0], reference: [0, 0]}
+    for c, o in outcomes.items():
+        if (c.object, c.placements, c.samples) == (cell.object, cell.placements, cell.samples) and c.kind in counts:
+            k, n = _last_counts(o, c.samples)
+            counts[c.kind][0] += k
+            counts[c.kind][1] += n
+    (k1, n1), (k2, n2) = counts[cell.kind], counts[reference]
+    return newcombe(k1, n1, k2, n2) if n1 and n2 else (math.nan, math.nan, math.nan)
+
+
 def matching_samples(outcomes: dict[Cell, dict], obj: str, placements: str, kind: str) -> tuple[int | None, str]:
-    """The fewest samples per condition at which ``kind``'s final success is not shown below analytic's at
-    the same samples (the paired difference's 95% interval reaches 0), and the words saying so."""
+    """The fewest samples per condition at which ``kind`` is not shown below analytic at the same samples,
+    neither on the last iteration's samples (:func:`sample_difference`) nor on the final noise-free rollouts
+    (:func:`paired_difference`): both 95% intervals reach 0. Returns it and the words saying so."""
     cells = sorted(
         {c.samples: c for c in outcomes if (c.object, c.placements, c.kind) == (obj, placements, kind)}.items()
     )
     for samples, cell in cells:
         diff, lo, hi, n = paired_difference(outcomes, cell, "analytic")
-        if n and hi >= 0:
-            return samples, f"{samples} per condition (difference {diff:+.0%} [{lo:+.0%}, {hi:+.0%}], {n} pairs)"
+        s_diff, s_lo, s_hi = sample_difference(outcomes, cell, "analytic")
+        if n and hi >= 0 and s_hi >= 0:
+            return samples, (
+                f"{samples} per condition (the last iteration's samples {s_diff:+.0%} [{s_lo:+.0%}, {s_hi:+.0%}]; "
+                f"the final rollouts {diff:+.0%} [{lo:+.0%}, {hi:+.0%}], {n} pairs)"
+            )
     largest = cells[-1][0] if cells else 0
     return None, f"not within {largest} per condition"
 
@@ -284,7 +307,10 @@ def write_report(outcomes: dict[Cell, dict], out: Path, target: float, command: 
         "success at the last iteration, a noise-free rollout of each final controller from its condition,",
         "the final eef distance of those rollouts, and the mean wall time per run of each phase [s] (every",
         f"worker one core). Time to {target:.0%}: the median over seeds of the run's wall time until its samples",
-        "first reach that success (inf: never). 95% Wilson intervals.",
+        "first reach that success (inf: never). 95% Wilson intervals. A kind matches analytic at the fewest",
+        "samples per condition at which it is shown below analytic neither on the last iteration's samples",
+        "(Newcombe's interval of the difference, pooled over seeds) nor on the final rollouts (bootstrap,",
+        "paired by seed and condition).",
         "",
     ]
     for (obj, placements), group in _by_task(summary).items():

@@ -23,6 +23,15 @@ def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
+def newcombe(k1: int, n1: int, k2: int, n2: int) -> tuple[float, float, float]:
+    """The difference of two independent success rates k1/n1 - k2/n2 and its 95% interval (Newcombe's hybrid
+    score interval, from the two Wilson intervals)."""
+    p1, p2 = k1 / n1, k2 / n2
+    (l1, u1), (l2, u2) = wilson(k1, n1), wilson(k2, n2)
+    d = p1 - p2
+    return d, d - math.sqrt((p1 - l1) ** 2 + (u2 - p2) ** 2), d + math.sqrt((u1 - p1) ** 2 + (p2 - l2) ** 2)
+
+
 def write_success_table(rows: list[dict], out: Path) -> str:
     """success.csv, success.md and success.png from rows {policy, object, successes, trials, note}."""
     with atomic_output(out / "success.csv") as tmp, open(tmp, "w", newline="") as f:
