@@ -85,6 +85,12 @@ def test_the_paired_difference_pairs_seed_and_condition_and_matching_takes_the_f
     assert diff == -0.5 and lo < diff < hi < 0
     assert paired_difference(outcomes, Cell("cylinder", "fitted", 3, 0, "fixed"), "analytic")[:3] == (0, 0, 0)
     assert matching_samples(outcomes, "cylinder", "fixed", "fitted")[0] == 5
+    # A match must hold at every larger count: below again at 10, fitted matches from no count run.
+    for seed in range(3):
+        outcomes[Cell("cylinder", "analytic", 10, seed, "fixed")] = _outcome([1.0], [True] * 4)
+        outcomes[Cell("cylinder", "fitted", 10, seed, "fixed")] = _outcome([0.0], [False] * 4)
+    assert matching_samples(outcomes, "cylinder", "fixed", "fitted") == (None, "not within 10 per condition")
+    outcomes = {c: o for c, o in outcomes.items() if c.samples != 10}
     # Without the 5-sample cells fitted never matches within what was run.
     two = {c: o for c, o in outcomes.items() if c.samples == 2}
     samples, words = matching_samples(two, "cylinder", "fixed", "fitted")

@@ -273,22 +273,27 @@ def sample_difference(outcomes: dict[Cell, dict], cell: Cell, reference: str) ->
 
 
 def matching_samples(outcomes: dict[Cell, dict], obj: str, placements: str, kind: str) -> tuple[int | None, str]:
-    """The fewest samples per condition at which ``kind`` is not shown below analytic at the same samples,
-    neither on the last iteration's samples (:func:`sample_difference`) nor on the final noise-free rollouts
-    (:func:`paired_difference`): both 95% intervals reach 0. Returns it and the words saying so."""
+    """The fewest samples per condition from which on (there and at every larger count run) ``kind`` is not
+    shown below analytic at the same samples, neither on the last iteration's samples
+    (:func:`sample_difference`) nor on the final noise-free rollouts (:func:`paired_difference`): both 95%
+    intervals reach 0. Returns it (None: not at the largest count) and the words saying so."""
     cells = sorted(
         {c.samples: c for c in outcomes if (c.object, c.placements, c.kind) == (obj, placements, kind)}.items()
     )
-    for samples, cell in cells:
+    found, words = None, f"not within {cells[-1][0] if cells else 0} per condition"
+    for samples, cell in reversed(cells):  # from the most samples down: a match must hold at every larger count
         diff, lo, hi, n = paired_difference(outcomes, cell, "analytic")
         s_diff, s_lo, s_hi = sample_difference(outcomes, cell, "analytic")
-        if n and hi >= 0 and s_hi >= 0:
-            return samples, (
-                f"{samples} per condition (the last iteration's samples {s_diff:+.0%} [{s_lo:+.0%}, {s_hi:+.0%}]; "
-                f"the final rollouts {diff:+.0%} [{lo:+.0%}, {hi:+.0%}], {n} pairs)"
-            )
-    largest = cells[-1][0] if cells else 0
-    return None, f"not within {largest} per condition"
+        if not (n and hi >= 0 and s_hi >= 0):
+            break
+        found, words = (
+            samples,
+            (
+                f"{samples} per condition and more (at {samples}: the last iteration's samples {s_diff:+.0%} "
+                f"[{s_lo:+.0%}, {s_hi:+.0%}]; the final rollouts {diff:+.0%} [{lo:+.0%}, {hi:+.0%}], {n} pairs)"
+            ),
+        )
+    return found, words
 
 
 def write_report(outcomes: dict[Cell, dict], out: Path, target: float, command: str) -> str:
@@ -307,8 +312,8 @@ def write_report(outcomes: dict[Cell, dict], out: Path, target: float, command: 
         "success at the last iteration, a noise-free rollout of each final controller from its condition,",
         "the final eef distance of those rollouts, and the mean wall time per run of each phase [s] (every",
         f"worker one core). Time to {target:.0%}: the median over seeds of the run's wall time until its samples",
-        "first reach that success (inf: never). 95% Wilson intervals. A kind matches analytic at the fewest",
-        "samples per condition at which it is shown below analytic neither on the last iteration's samples",
+        "first reach that success (inf: never). 95% Wilson intervals. A kind matches analytic from the fewest",
+        "samples per condition from which on it is shown below analytic neither on the last iteration's samples",
         "(Newcombe's interval of the difference, pooled over seeds) nor on the final rollouts (bootstrap,",
         "paired by seed and condition).",
         "",
