@@ -35,6 +35,8 @@ LAYERS = {
     "wgps.workers": 4,
     # a controller on worlds: trials, what the C-step needs from a condition's samples
     "wgps.rollout": 3,
+    # the policy's gradient through the episode: what a refinement job computes from its samples
+    "wgps.refine": 3,
     # the simulator and what acts in it
     "wgps.world": 2,
     "wgps.grasp": 2,
