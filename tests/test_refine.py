@@ -151,6 +151,28 @@ def test_gradient_spread_is_zero_for_equal_samples_and_one_for_opposite_noise():
     assert np.allclose(gradient_spread(g), [0.0, 1.0])
 
 
+def test_one_blown_up_sample_cannot_steer_the_step(one_torch_thread):
+    """Each sample's gradient is clipped before the average: one of norm 1e5 weighs as one of norm 1, so
+    three calm samples pulling a weight one way outvote it pulling the other."""
+    from wgps.config import RefineConfig
+    from wgps.refine import Gradients, Refiner
+
+    net, _ = _nets(np.zeros((1, 32)))
+    P = flat_parameters(net).numel()
+    calm = np.zeros((3, 1, P))
+    calm[:, 0, 0] = 0.5
+    wild = np.zeros((1, 1, P))
+    wild[0, 0, 0] = -1e5  # unclipped, the mean would be -2.5e4
+    refiner = Refiner(net, RefineConfig(lr=1e-2, clip=1.0))
+    before = flat_parameters(net)
+    figures = refiner.step([Gradients(calm, np.zeros(3), 0), Gradients(wild, np.zeros(1), 0)])
+    moved = flat_parameters(net) - before
+    assert figures["grad_clipped"] == 1 and figures["grad_norm"] > 1e4
+    # Adam's first step moves a weight by lr against its gradient's sign: the calm samples' way.
+    assert moved[0] == pytest.approx(-1e-2, rel=1e-3)
+    assert torch.count_nonzero(moved) == 1
+
+
 def _train(*args):
     command = [sys.executable, "-m", "wgps", "train", "--workers", "1", *args]
     return subprocess.run(command, cwd=PROJECT_ROOT, capture_output=True, text=True)

@@ -68,7 +68,9 @@ class RefineStats:
     refine_loss: float
     """The samples' mean refinement loss L (the cost over the last ``final_steps`` and the action penalty)."""
     grad_norm: float
-    """Norm of the mean gradient before clipping."""
+    """Norm of the samples' mean gradient before clipping."""
+    grad_clipped: int
+    """Samples whose gradient was clipped (norm above ``refine.clip``)."""
     grad_spread_first: float
     """The first window's gradient spread over samples (:func:`wgps.refine.gradient_spread`)."""
     grad_spread_last: float

@@ -22,8 +22,8 @@ which has the sample's values and the episode's first derivatives; the cost ente
 (truncated backpropagation: a window's first state is taken as given) and after a step whose Jacobian
 diverged (:func:`~wgps.dynamics.analytic.diverged_steps`). The image features are detached.
 
-A worker returns each window's gradient per sample (:class:`Gradients`); the learner averages them, clips
-the norm and takes an Adam step (:class:`Refiner`).
+A worker returns each window's gradient per sample (:class:`Gradients`); the learner clips each sample's to a norm,
+averages them and takes an Adam step (:class:`Refiner`).
 """
 
 from __future__ import annotations
@@ -146,7 +146,7 @@ def flat_parameters(net: PolicyNet) -> torch.Tensor:
 
 
 class Refiner:
-    """The learner's side: averages the workers' gradients, clips them and steps Adam on the head."""
+    """The learner's side: clips the workers' per-sample gradients, averages them and steps Adam on the head."""
 
     def __init__(self, net: PolicyNet, cfg: RefineConfig):
         self.net, self.cfg = net, cfg
@@ -158,13 +158,16 @@ class Refiner:
         return Refinement(self.reference, c.window, c.trust, c.final_steps)
 
     def step(self, gradients: list[Gradients]) -> dict:
-        """One Adam step on the samples' mean gradient, its norm clipped to ``clip``; the iteration's figures."""
+        """One Adam step on the mean of the samples' gradients, each clipped to norm ``clip``; the iteration's
+        figures."""
         per_window = np.concatenate([g.per_window for g in gradients])
-        per_sample = per_window.sum(axis=1)
-        grad = per_sample.mean(axis=0)
-        norm = float(np.linalg.norm(grad))
-        scale = min(1.0, self.cfg.clip / norm) if norm > 0 else 1.0
-        g = torch.as_tensor(grad * scale, dtype=torch.float32)
+        per_sample = per_window.sum(axis=1)  # [N, P]
+        norms = np.linalg.norm(per_sample, axis=1)
+        # Per sample: one episode whose contact Jacobians blow up (a norm of 1.5e5 among norms of 1-10,
+        # measured) would otherwise set the whole step's direction.
+        grad = (per_sample * np.minimum(1.0, self.cfg.clip / np.maximum(norms, 1e-300))[:, None]).mean(axis=0)
+        norm = float(np.linalg.norm(per_sample.mean(axis=0)))
+        g = torch.as_tensor(grad, dtype=torch.float32)
         i = 0
         for p in self.net.head_parameters():
             p.grad = g[i : i + p.numel()].reshape(p.shape).clone()
@@ -175,6 +178,7 @@ class Refiner:
         return {
             "refine_loss": float(np.mean(np.concatenate([g.loss for g in gradients]))),
             "grad_norm": norm,
+            "grad_clipped": int((norms > self.cfg.clip).sum()),
             "grad_spread_first": float(spread[0]),
             "grad_spread_last": float(spread[-1]),
             "cut_steps": int(sum(g.cut_steps for g in gradients)),

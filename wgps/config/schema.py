@@ -330,7 +330,7 @@ class RefineConfig:
     lr: Annotated[float, Range(gt=0)] = 1e-4
     """Adam learning rate of the refinement."""
     clip: Annotated[float, Range(gt=0)] = 1.0
-    """Largest norm of the averaged gradient (clipped to it)."""
+    """Largest norm of a sample's gradient (each clipped to it before they are averaged)."""
     trust: Annotated[float, Range(ge=0)] = 1.0
     """Weight [1/(N m)^2] of the action penalty |u - u_mdgps|^2 against the policy as MDGPS left it, per step."""
     final_steps: Annotated[int, Range(ge=1)] = 100
