@@ -311,3 +311,22 @@ def test_two_ray_workers_give_the_numbers_of_one(tmp_path):
     keys = ("mean_cost", "final_eef_distance_m", "kl", "eta", "grasp_success")
     assert _rows(one, keys) == _rows(two, keys)
     assert run_behaviour(one) == run_behaviour(two)
+
+
+def test_the_final_evaluation_draws_distinct_placements():
+    """Noise-free at random placements, the final evaluation's worlds stand at distinct placements (not
+    the last iteration's, repeated per sample), within the spread, the same on every call; noisy, the
+    training's worlds."""
+    import numpy as np
+
+    from wgps.config import WorldConfig, load_config
+    from wgps.mdgps import MDGPSAlgorithm
+
+    cfg = load_config(WorldConfig, "configs/mdgps_cylinder.toml", ["algorithm.objects=['cylinder']"])
+    algo = MDGPSAlgorithm(cfg)
+    placements, conds = algo.final_placements("cylinder", noisy=False)
+    n = cfg.algorithm.conditions_per_object * cfg.algorithm.samples_per_condition
+    assert placements.shape == (n, 3) and len(np.unique(placements, axis=0)) == n and len(conds) == n
+    assert np.abs(placements[:, :2]).max() <= cfg.algorithm.placement_spread
+    assert np.array_equal(placements, algo.final_placements("cylinder", noisy=False)[0])
+    assert np.array_equal(algo.final_placements("cylinder", noisy=True)[0], algo.placements("cylinder")[0])

@@ -233,6 +233,19 @@ class Algorithm:
         conds = np.repeat(self._objects[name].conditions, n or self.N)
         return np.array([self.conditions[m].placement for m in conds]), conds
 
+    def final_placements(self, name: str, noisy: bool) -> tuple[np.ndarray, np.ndarray]:
+        """The final evaluation's worlds of object ``name``: placements [W, 3] and condition indices [W].
+
+        The training's worlds (at fixed placements, or noisy); noise-free at random placements, as many
+        placements as a training iteration samples (conditions x samples), each distinct (not the last
+        iteration's, whose noise-free rollouts would repeat each other), drawn within ``placement_spread``
+        from a stream of their own (the same for every run of the seed, whatever it trained)."""
+        placements, conds = self.placements(name)
+        if noisy or self.cfg.algorithm.placements == "fixed":
+            return placements, conds
+        rng = stream(self.cfg.seed, "training", 5, self._objects[name].index)
+        return random_conditions(len(conds), self.cfg.algorithm.placement_spread, rng), conds
+
     # -- what differs between algorithms -------------------------------------------------------------
 
     def acting_controller(self, name: str, itr: int | None) -> Controller:
@@ -298,7 +311,10 @@ class Algorithm:
         gives the true pose)."""
         jobs = []
         for name in self._objects if itr is None else self.active_objects():
-            placements, conds = self.placements(name, None if refine is None else self.cfg.refine.samples_per_condition)
+            if itr is None:
+                placements, conds = self.final_placements(name, noisy)
+            else:
+                placements, conds = self.placements(name, refine and self.cfg.refine.samples_per_condition)
             pose_error, yaw_error = (None, None) if itr is None else self.pose_errors(len(conds))
             train = itr is not None and refine is None
             fit = {m: self.states[m].dynamics_state for m in self._objects[name].conditions} if train else {}
@@ -401,8 +417,9 @@ class Algorithm:
 
     def evaluate(self, noisy: bool = False, recording_dir: Path | None = None) -> dict:
         """Rollouts of what acts at the end (:meth:`acting_controller` with ``itr = None``) on every
-        condition: grasp success and final eef distance, overall (the mean over objects) and per
-        object. With ``recording_dir``, each object's first rollout is recorded to ``<dir>/<object>.usdc``."""
+        object at :meth:`final_placements`: grasp success and final eef distance, overall (the mean over
+        objects) and per object. With ``recording_dir``, each object's first rollout is recorded to
+        ``<dir>/<object>.usdc``."""
         trials = self.draw_samples(None, noisy=noisy, recording_dir=recording_dir)
         per_object = {name: t.summary() for name, t in trials.items()}
         return {

@@ -327,9 +327,12 @@ def _train(cfg, cfg_dict, out, folder, checkpoint, code, pool, name, config_path
             f"{Path(n).stem} {v['grasp_success']:.0%} ({100 * v['final_eef_distance_m']:.1f} cm)"
             for n, v in final["per_object"].items()
         )
-        summary = (
-            f"trained policy, noise-free on the training placements: grasp success {final['grasp_success']:.0%} [{per}]"
+        where = (
+            "on the training placements"
+            if a.placements == "fixed"
+            else f"at {final['rollouts']} placements drawn afresh within the training spread"
         )
+        summary = f"trained policy, noise-free {where}: grasp success {final['grasp_success']:.0%} [{per}]"
     else:
         final, final_mean = algo.evaluate(noisy=True), algo.evaluate()
         result |= {
