@@ -139,8 +139,8 @@ class RunFolder:
         wanted = cfg_dict["algorithm"]["iterations"] + cfg_dict["refine"]["iterations"]
         if wanted < done:
             raise WgpsError(
-                f"{out} has completed {done} iterations: --algorithm.iterations (with --refine.iterations) must "
-                f"add up to at least {done} to resume it"
+                f"{out} has completed {done} iterations: --algorithm.iterations (plus --refine.iterations) must be "
+                f"at least {done} to resume it"
             )
         if old != cfg_dict:  # a longer (or shorter, still reached) run of the same training
             self._write_snapshot(cfg_dict)
