@@ -300,9 +300,9 @@ def write_report(outcomes: dict[Cell, dict], out: Path, target: float, command: 
     """iterations.csv, summary.csv, compare_trajopt.md and one plot per object and placements
     (``trajopt_<object>_<placements>.png``); returns the Markdown."""
     rows = iteration_rows(outcomes)
-    _write_csv(out / "iterations.csv", rows)
+    write_csv(out / "iterations.csv", rows)
     summary = summary_rows(outcomes, target)
-    _write_csv(out / "summary.csv", summary)
+    write_csv(out / "summary.csv", summary)
     lines = [
         "# Trajectory optimisation alone: analytic against fitted dynamics",
         "",
@@ -375,7 +375,8 @@ def _time_ratio(group: list[dict]) -> str:
     return "; ".join(words) + "."
 
 
-def _write_csv(path: Path, rows: list[dict]) -> None:
+def write_csv(path: Path, rows: list[dict]) -> None:
+    """``rows`` as a CSV file with their first row's keys as columns, written atomically."""
     with atomic_output(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else [])
         w.writeheader()

@@ -71,18 +71,26 @@ def step_jacobians(linearizer: StepLinearizer, samples: Samples) -> np.ndarray:
     )
 
 
-def sample_losses(
-    net: PolicyNet, reference: PolicyNet, samples: Samples, cost: GraspCost, refinement: Refinement
-) -> np.ndarray:
-    """[N] each sample's loss L (module docstring)."""
+def _final_mask(T: int, refinement: Refinement) -> np.ndarray:
+    """[T] 1.0 at the steps whose cost is in the loss (the last ``final_steps``), else 0.0."""
+    return (np.arange(T) >= T - refinement.final_steps).astype(np.float64)
+
+
+def _losses(net: PolicyNet, reference: PolicyNet, samples: Samples, l: np.ndarray, refinement: Refinement):
+    """[N] each sample's loss L from its cost per step ``l [N, T]``."""
     N, T = samples.N, samples.T
-    mask = np.arange(T) >= T - refinement.final_steps
     with torch.no_grad():
         f = torch.as_tensor(samples.obs_features.reshape(N * T, -1), dtype=torch.float32)
         o = torch.as_tensor(samples.observed().reshape(N * T, -1), dtype=torch.float32)
         gap = (net.forward_features(f, o) - reference.forward_features(f, o)).double().numpy().reshape(N, T, -1)
-    l = cost.eval(samples.x, samples.u).l
-    return ((l * mask).sum(axis=1) + refinement.trust * (gap**2).sum(axis=(1, 2))) / T
+    return ((l * _final_mask(T, refinement)).sum(axis=1) + refinement.trust * (gap**2).sum(axis=(1, 2))) / T
+
+
+def sample_losses(
+    net: PolicyNet, reference: PolicyNet, samples: Samples, cost: GraspCost, refinement: Refinement
+) -> np.ndarray:
+    """[N] each sample's loss L (module docstring)."""
+    return _losses(net, reference, samples, cost.eval(samples.x, samples.u).l, refinement)
 
 
 def policy_gradients(
@@ -92,7 +100,7 @@ def policy_gradients(
     per window, from the samples' states, actions and feature points (``obs_features``) and the step's
     Jacobians ``F [N, T-1, dX, dX+dU]``."""
     N, T = samples.N, samples.T
-    W, mask = refinement.window, (np.arange(T) >= T - refinement.final_steps).astype(np.float64)
+    W, mask = refinement.window, _final_mask(T, refinement)
     ex = cost.eval(samples.x, samples.u)
     lx = torch.as_tensor(ex.lx * mask[None, :, None] / T)  # [N, T, dX]
     lu = torch.as_tensor(ex.lu * mask[None, :, None] / T)
@@ -128,7 +136,7 @@ def policy_gradients(
             per_window[i, k] = torch.cat(
                 [(g if g is not None else torch.zeros_like(p)).reshape(-1) for g, p in zip(grads, params)]
             ).double()
-    loss = sample_losses(net, reference, samples, cost, refinement)
+    loss = _losses(net, reference, samples, ex.l, refinement)  # the expansion above, not a second one
     return Gradients(per_window, loss, int(sum(len(b) for b in bad)))
 
 

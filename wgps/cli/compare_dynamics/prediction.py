@@ -23,7 +23,6 @@ transitions) and 1 held out, every error checked finite.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import math
@@ -35,7 +34,7 @@ import numpy as np
 
 import wgps
 from wgps.config import WorldConfig, load_config
-from wgps.dynamics_comparison import pd_samples
+from wgps.dynamics_comparison import pd_samples, write_csv
 from wgps.files import atomic_output, atomic_write, writable_folder
 from wgps.scene.feasibility import check_task
 
@@ -153,10 +152,7 @@ def run(args) -> int:
                 flush=True,
             )
 
-    with atomic_output(args.out / "compare_dynamics.csv") as tmp, open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_csv(args.out / "compare_dynamics.csv", rows)
     lines = [
         f"Held-out errors on {n_test} trajectories of T = {T} (normalised RMS; 1.0 = predicting no change).",
         "",
